@@ -1,0 +1,19 @@
+// insta_dm/insta_dm.hpp: the whole library.
+//
+// insta_dm: the geometry and losses of "Instance-wise Depth and Motion Learning from Monocular
+// Videos" (Lee, Im, Lin, Kweon) as header-only C++17 with analytic derivatives.
+//
+// User-settable macros (define before the first include):
+//   INSTA_DM_NO_OPENMP   run every pixel loop serially even when compiled with -fopenmp.
+//
+// Conventions, fixed once (DESIGN.md): images (B, C, H, W) planar row-major; depth is Z; pose
+// vectors [tx, ty, tz, rx, ry, rz] with R = Rx Ry Rz, P_{a->b} maps camera a into camera b;
+// pixel centres at integer coordinates.
+#pragma once
+
+#include "camera.hpp"
+#include "parallel.hpp"
+#include "sampling.hpp"
+#include "se3.hpp"
+#include "tensor.hpp"
+#include "warp.hpp"

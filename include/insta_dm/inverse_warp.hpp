@@ -1,0 +1,382 @@
+// insta_dm/inverse_warp.hpp: inverse warping, paper eq. 2, with its analytic backward.
+//
+// For every target pixel p_t = (u, v) with depth D_t(p_t) and the pose P_{t->s} = [R | t]:
+//     P   = K (R D_t(p_t) K^-1 [u, v, 1]^T + t)          (homogeneous source pixel)
+//     Z   = max(P_z, min_depth)                          (D^sc, the scale-consistent depth)
+//     p_s = (P_x / Z, P_y / Z)
+//     warped(p_t)  = I_s(p_s)          bilinear, see sampling.hpp
+//     valid(p_t)   = [p_s in [0, W-1] x [0, H-1]]
+//     sampled(p_t) = M_s(p_s)          optional: any source map (e.g. D_s for L_g) at the same p_s
+// Since P = d A p + K t with A = K R K^-1, the kernel needs one 3x3 product per pixel.
+//
+// The dense API is shaped for autograd wrappers: `inverse_warp` fills caller-provided outputs, and
+// `inverse_warp_backward` recomputes the coordinates from the same inputs (nothing needs saving but
+// the inputs) and fills caller-provided gradient buffers. Gradients are bitwise independent of the
+// thread count: image gradients are scattered plane by plane, pose gradients summed per row in
+// double and then reduced in row order.
+#pragma once
+
+#include <cmath>
+#include <sstream>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "camera.hpp"
+#include "detail/check.hpp"
+#include "parallel.hpp"
+#include "sampling.hpp"
+#include "se3.hpp"
+#include "tensor.hpp"
+
+namespace insta_dm {
+
+struct InverseWarpOptions {
+  double min_depth = 1e-3;          ///< Z clamp of the projection (the reference's 1e-3)
+  Padding padding = Padding::zeros; ///< outside the source image (the reference: zeros)
+};
+
+/// Eq. 2 for one pixel: (u_s, v_s, Z) of target pixel uv with depth `depth` under pose = P_{t->s}.
+/// Z = max(P_z, min_depth) is D^sc; with the clamp active Z is constant.
+/// @param[out] J_out_depth d(u_s, v_s, Z) / d depth (3x1)   @param[out] J_out_pose ... / d pose (3x6)
+template <class T>
+Vector3<T> reproject(const Matrix3<T>& K, const Vector6<T>& pose, const Vector2<T>& uv, const T& depth,
+                     const T& min_depth, OptionalJacobian<T, 3, 1> J_out_depth = std::nullopt,
+                     OptionalJacobian<T, 3, 6> J_out_pose = std::nullopt) {
+  const Matrix3<T> K_inv = intrinsics_inverse(K);
+  Vector3<T> J_X_depth;
+  Eigen::Matrix<T, 3, 6> J_Y_pose;
+  Matrix3<T> J_Y_X;
+  const Vector3<T> X = backproject<T>(K_inv, uv, depth, J_X_depth);
+  const Vector3<T> Y = transform_point<T>(pose, X, J_Y_pose, J_Y_X);
+  const Vector3<T> P = K * Y;
+  const bool clamped = !(P(2) > min_depth);
+  const T z = clamped ? min_depth : P(2);
+  const Vector3<T> out(P(0) / z, P(1) / z, z);
+  if (J_out_depth || J_out_pose) {
+    Matrix3<T> J_out_P;
+    J_out_P << T(1) / z, T(0), clamped ? T(0) : -out(0) / z, T(0), T(1) / z, clamped ? T(0) : -out(1) / z, T(0),
+        T(0), clamped ? T(0) : T(1);
+    const Matrix3<T> J_out_Y = J_out_P * K;
+    if (J_out_depth) *J_out_depth = J_out_Y * J_Y_X * J_X_depth;
+    if (J_out_pose) *J_out_pose = J_out_Y * J_Y_pose;
+  }
+  return out;
+}
+
+template <class T>
+struct InverseWarpInputs {
+  TensorView<const T, 4> image;    ///< source image I_s (B, C, H, W)
+  TensorView<const T, 4> depth;    ///< target depth D_t (B, 1, H, W)
+  TensorView<const T, 2> pose;     ///< P_{t->s} as [tx, ty, tz, rx, ry, rz] (B, 6)
+  TensorView<const T, 3> K;        ///< intrinsics (B, 3, 3)
+  TensorView<const T, 4> ref_map;  ///< optional source map sampled at the same p_s (B, Cr, H, W)
+};
+
+template <class T>
+struct InverseWarpOutputs {
+  TensorView<T, 4> warped;          ///< required, (B, C, H, W)
+  TensorView<T, 4> valid;           ///< optional, (B, 1, H, W), 1 where p_s is inside the source
+  TensorView<T, 4> computed_depth;  ///< optional, (B, 1, H, W), D^sc = max(P_z, min_depth)
+  TensorView<T, 4> sampled_ref;     ///< required iff ref_map is given, (B, Cr, H, W)
+};
+
+/// Upstream gradients (dL/d output). Undefined views mean zero.
+template <class T>
+struct InverseWarpGradOutputs {
+  TensorView<const T, 4> warped;          ///< (B, C, H, W)
+  TensorView<const T, 4> computed_depth;  ///< (B, 1, H, W)
+  TensorView<const T, 4> sampled_ref;     ///< (B, Cr, H, W)
+};
+
+/// Gradients to fill (overwritten, not accumulated). Undefined views are not computed.
+template <class T>
+struct InverseWarpGradInputs {
+  TensorView<T, 4> image;    ///< (B, C, H, W)
+  TensorView<T, 4> depth;    ///< (B, 1, H, W)
+  TensorView<T, 2> pose;     ///< (B, 6)
+  TensorView<T, 4> ref_map;  ///< (B, Cr, H, W)
+};
+
+/// Reusable scratch memory of inverse_warp_backward; keep one per thread of the caller and reuse it
+/// across calls so that no call allocates once the largest batch has been seen.
+struct InverseWarpWorkspace {
+  std::vector<double> row_sums;  // (B, H, 12): sum of dL/dP and of dL/dP (d p)^T per row
+};
+
+namespace detail {
+
+template <class T>
+Matrix3<T> read_matrix3(const TensorView<const T, 3>& K, Index b) {
+  Matrix3<T> M;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) M(i, j) = K(b, i, j);
+  return M;
+}
+
+template <class T>
+Vector6<T> read_pose(const TensorView<const T, 2>& pose, Index b) {
+  Vector6<T> xi;
+  for (int k = 0; k < 6; ++k) xi(k) = pose(b, k);
+  return xi;
+}
+
+/// Validates the inputs shared by forward and backward; returns {B, C, H, W, Cr}.
+template <class T>
+std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarpInputs<T>& in,
+                                               const InverseWarpOptions& opt) {
+  check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
+  const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
+  if (B < 1 || C < 1 || H < 1 || W < 1)
+    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(in.image.shape()));
+  check_shape(fn, "depth", in.depth, {B, 1, H, W});
+  check_shape(fn, "pose", in.pose, {B, 6});
+  check_shape(fn, "K", in.K, {B, 3, 3});
+  check_optional_shape(fn, "ref_map", in.ref_map, {B, kAny, H, W});
+  const Index Cr = in.ref_map.defined() ? in.ref_map.size(1) : 0;
+  check_positive_finite(fn, "min_depth", opt.min_depth);
+  for (Index b = 0; b < B; ++b) {
+    const std::string name = "K[" + std::to_string(b) + "]";
+    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
+    for (int k = 0; k < 6; ++k) {
+      using std::isfinite;
+      if (!isfinite(in.pose(b, k))) {
+        std::ostringstream os;
+        os << "argument 'pose' must be finite, got pose[" << b << "][" << k << "] = " << in.pose(b, k);
+        fail(fn, os.str());
+      }
+    }
+  }
+  return {B, C, H, W, Cr};
+}
+
+/// Per-batch constants of the kernel: P = d * (A p) + c with A = K R K^-1, c = K t.
+template <class T>
+struct InverseWarpFrame {
+  Matrix3<T> A;
+  Vector3<T> c;
+  Matrix3<T> K;
+  Matrix3<T> K_inv;
+  Vector6<T> pose;
+};
+
+template <class T>
+InverseWarpFrame<T> inverse_warp_frame(const InverseWarpInputs<T>& in, Index b) {
+  InverseWarpFrame<T> f;
+  f.K = read_matrix3(in.K, b);
+  f.K_inv = intrinsics_inverse(f.K);
+  f.pose = read_pose(in.pose, b);
+  const Matrix3<T> R = euler2mat<T>(f.pose.template tail<3>());
+  f.A = f.K * R * f.K_inv;
+  f.c = f.K * f.pose.template head<3>();
+  return f;
+}
+
+/// The source pixel of target pixel (x, y): P, Z and p_s.
+template <class T>
+struct Reprojection {
+  Vector3<T> q;  // A p, so that P = d q + c
+  T u, v, z;
+  bool clamped;
+};
+
+template <class T>
+Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, T d, T min_depth) {
+  Reprojection<T> r;
+  r.q = f.A.col(0) * T(x) + f.A.col(1) * T(y) + f.A.col(2);
+  const Vector3<T> P = d * r.q + f.c;
+  r.clamped = !(P(2) > min_depth);
+  r.z = r.clamped ? min_depth : P(2);
+  r.u = P(0) / r.z;
+  r.v = P(1) / r.z;
+  return r;
+}
+
+}  // namespace detail
+
+/// Inverse warp of a batch (eq. 2). Fills out.warped and whichever of out.valid,
+/// out.computed_depth, out.sampled_ref are given. Depth values are data: d <= 0 puts the point
+/// behind the camera (Z clamps to min_depth, usually far outside the image, so warped = 0 and
+/// valid = 0); NaN depth gives warped 0, valid 0, computed_depth NaN.
+template <class T>
+void inverse_warp(const InverseWarpInputs<T>& in, const InverseWarpOutputs<T>& out,
+                  const InverseWarpOptions& opt = {}) {
+  static_assert(std::is_floating_point<T>::value, "inverse_warp: T must be float or double");
+  constexpr const char* fn = "inverse_warp";
+  const auto dims = detail::check_inverse_warp_inputs(fn, in, opt);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3], Cr = dims[4];
+  detail::check_shape(fn, "warped", out.warped, {B, C, H, W});
+  detail::check_optional_shape(fn, "valid", out.valid, {B, 1, H, W});
+  detail::check_optional_shape(fn, "computed_depth", out.computed_depth, {B, 1, H, W});
+  if (Cr > 0)
+    detail::check_shape(fn, "sampled_ref", out.sampled_ref, {B, Cr, H, W});
+  else if (out.sampled_ref.defined())
+    detail::fail(fn, "argument 'sampled_ref' was given without 'ref_map'");
+
+  std::vector<detail::InverseWarpFrame<T>> frames;
+  frames.reserve(static_cast<std::size_t>(B));
+  for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
+  const T min_depth = static_cast<T>(opt.min_depth);
+  const T umax = T(W - 1), vmax = T(H - 1);
+
+  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  for (Index b = 0; b < B; ++b) {
+    for (Index y = 0; y < H; ++y) {
+      const auto& f = frames[static_cast<std::size_t>(b)];
+      for (Index x = 0; x < W; ++x) {
+        const auto r = detail::reproject_pixel(f, x, y, in.depth(b, 0, y, x), min_depth);
+        const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
+        for (Index c = 0; c < C; ++c) out.warped(b, c, y, x) = s.sample(&in.image(b, c, 0, 0));
+        if (out.valid.defined())
+          out.valid(b, 0, y, x) = (r.u >= T(0) && r.u <= umax && r.v >= T(0) && r.v <= vmax) ? T(1) : T(0);
+        if (out.computed_depth.defined()) out.computed_depth(b, 0, y, x) = r.z;
+        if (Cr > 0) {
+          const auto sr = in.ref_map.stride(2) == in.image.stride(2) && in.ref_map.stride(3) == in.image.stride(3)
+                              ? s
+                              : bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3),
+                                                 opt.padding);
+          for (Index c = 0; c < Cr; ++c) out.sampled_ref(b, c, y, x) = sr.sample(&in.ref_map(b, c, 0, 0));
+        }
+      }
+    }
+  }
+}
+
+/// The backward of inverse_warp: maps upstream gradients of warped, computed_depth and sampled_ref
+/// to gradients of image, depth, pose and ref_map (each filled only when given). `valid` is a
+/// step function and has no gradient. Where the Z clamp is active, Z is constant.
+template <class T>
+void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGradOutputs<T>& grad_out,
+                           const InverseWarpGradInputs<T>& grad_in, InverseWarpWorkspace& ws,
+                           const InverseWarpOptions& opt = {}) {
+  static_assert(std::is_floating_point<T>::value, "inverse_warp_backward: T must be float or double");
+  constexpr const char* fn = "inverse_warp_backward";
+  const auto dims = detail::check_inverse_warp_inputs(fn, in, opt);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3], Cr = dims[4];
+  detail::check_optional_shape(fn, "grad_out.warped", grad_out.warped, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_out.computed_depth", grad_out.computed_depth, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.image", grad_in.image, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_in.depth", grad_in.depth, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.pose", grad_in.pose, {B, 6});
+  if (Cr > 0) {
+    detail::check_optional_shape(fn, "grad_out.sampled_ref", grad_out.sampled_ref, {B, Cr, H, W});
+    detail::check_optional_shape(fn, "grad_in.ref_map", grad_in.ref_map, {B, Cr, H, W});
+  } else if (grad_out.sampled_ref.defined() || grad_in.ref_map.defined()) {
+    detail::fail(fn, "a gradient of 'sampled_ref' or 'ref_map' was given without 'ref_map'");
+  }
+
+  std::vector<detail::InverseWarpFrame<T>> frames;
+  frames.reserve(static_cast<std::size_t>(B));
+  for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
+  const T min_depth = static_cast<T>(opt.min_depth);
+
+  // 1. Image and ref-map gradients: a scatter, one (b, channel) plane per iteration, race-free.
+  const bool want_image = grad_in.image.defined() && grad_out.warped.defined();
+  const bool want_ref = grad_in.ref_map.defined() && grad_out.sampled_ref.defined();
+  if (grad_in.image.defined() || grad_in.ref_map.defined()) {
+    const Index planes = B * (C + Cr);
+    INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+    for (Index i = 0; i < planes; ++i) {
+      const Index b = i / (C + Cr), c = i % (C + Cr);
+      const bool is_ref = c >= C;
+      const TensorView<T, 4>& g_src = is_ref ? grad_in.ref_map : grad_in.image;
+      if (!g_src.defined()) continue;
+      const Index ch = is_ref ? c - C : c;
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x) g_src(b, ch, y, x) = T(0);
+      if (is_ref ? !want_ref : !want_image) continue;
+      const TensorView<const T, 4>& g_up = is_ref ? grad_out.sampled_ref : grad_out.warped;
+      T* plane = &g_src(b, ch, 0, 0);
+      const auto& f = frames[static_cast<std::size_t>(b)];
+      for (Index y = 0; y < H; ++y) {
+        for (Index x = 0; x < W; ++x) {
+          const T g = g_up(b, ch, y, x);
+          if (g == T(0)) continue;
+          const auto r = detail::reproject_pixel(f, x, y, in.depth(b, 0, y, x), min_depth);
+          bilinear_stencil(r.u, r.v, H, W, g_src.stride(2), g_src.stride(3), opt.padding).scatter(plane, g);
+        }
+      }
+    }
+  }
+
+  // 2. Depth and pose gradients through the coordinates and D^sc, pixel by pixel.
+  if (!grad_in.depth.defined() && !grad_in.pose.defined()) return;
+  const bool want_pose = grad_in.pose.defined();
+  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
+  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  for (Index b = 0; b < B; ++b) {
+    for (Index y = 0; y < H; ++y) {
+      const auto& f = frames[static_cast<std::size_t>(b)];
+      double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+      for (Index x = 0; x < W; ++x) {
+        const T d = in.depth(b, 0, y, x);
+        const auto r = detail::reproject_pixel(f, x, y, d, min_depth);
+        T gu = T(0), gv = T(0);
+        if (grad_out.warped.defined()) {
+          const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
+          for (Index c = 0; c < C; ++c) {
+            const T g = grad_out.warped(b, c, y, x);
+            if (g == T(0)) continue;
+            const T* plane = &in.image(b, c, 0, 0);
+            gu += g * s.sample_dx(plane);
+            gv += g * s.sample_dy(plane);
+          }
+        }
+        if (Cr > 0 && grad_out.sampled_ref.defined()) {
+          const auto s = bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
+          for (Index c = 0; c < Cr; ++c) {
+            const T g = grad_out.sampled_ref(b, c, y, x);
+            if (g == T(0)) continue;
+            const T* plane = &in.ref_map(b, c, 0, 0);
+            gu += g * s.sample_dx(plane);
+            gv += g * s.sample_dy(plane);
+          }
+        }
+        // u = P_x / Z, v = P_y / Z, Z = P_z (constant where clamped)
+        T gP[3] = {gu / r.z, gv / r.z, T(0)};
+        if (!r.clamped) {
+          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+          gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
+        }
+        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
+        if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
+          const double dp[3] = {double(d) * double(x), double(d) * double(y), double(d)};
+          for (int i = 0; i < 3; ++i) {
+            acc[i] += gP[i];
+            for (int j = 0; j < 3; ++j) acc[3 + 3 * i + j] += double(gP[i]) * dp[j];
+          }
+        }
+      }
+      if (want_pose) {
+        double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
+        for (int k = 0; k < 12; ++k) dst[k] = acc[k];
+      }
+    }
+  }
+  if (!want_pose) return;
+  // dL/dt = K^T sum dL/dP;  dL/dr_k = < K dR_k K^-1, sum dL/dP (d p)^T >   (P = d K R K^-1 p + K t)
+  for (Index b = 0; b < B; ++b) {
+    double sum[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+    for (Index y = 0; y < H; ++y) {
+      const double* src = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
+      for (int k = 0; k < 12; ++k) sum[k] += src[k];
+    }
+    const auto& f = frames[static_cast<std::size_t>(b)];
+    const Matrix3<double> K = f.K.template cast<double>();
+    const Matrix3<double> K_inv = f.K_inv.template cast<double>();
+    const Vector3<double> gP(sum[0], sum[1], sum[2]);
+    Matrix3<double> S;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) S(i, j) = sum[3 + 3 * i + j];
+    Eigen::Matrix<double, 9, 3> J_R;
+    euler2mat<double>(f.pose.template tail<3>().template cast<double>(), J_R);
+    const Vector3<double> g_t = K.transpose() * gP;
+    for (int k = 0; k < 3; ++k) {
+      const Matrix3<double> Bk = K * Eigen::Map<const Matrix3<double>>(J_R.col(k).data()) * K_inv;
+      grad_in.pose(b, k) = static_cast<T>(g_t(k));
+      grad_in.pose(b, 3 + k) = static_cast<T>((Bk.array() * S.array()).sum());
+    }
+  }
+}
+
+}  // namespace insta_dm

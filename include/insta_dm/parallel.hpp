@@ -1,0 +1,42 @@
+// insta_dm/parallel.hpp: OpenMP, optional. Without OpenMP (or with INSTA_DM_NO_OPENMP defined) every
+// loop runs serially and gives the same results.
+#pragma once
+
+#include <stdexcept>
+#include <string>
+
+#if defined(_OPENMP) && !defined(INSTA_DM_NO_OPENMP)
+#include <omp.h>
+#define INSTA_DM_HAS_OPENMP 1
+#define INSTA_DM_PRAGMA(x) _Pragma(#x)
+#define INSTA_DM_OMP(directive) INSTA_DM_PRAGMA(omp directive)
+#else
+#define INSTA_DM_HAS_OPENMP 0
+#define INSTA_DM_OMP(directive)
+#endif
+
+namespace insta_dm {
+
+/// True when the pixel loops of this translation unit run under OpenMP.
+constexpr bool has_openmp() { return INSTA_DM_HAS_OPENMP != 0; }
+
+/// The number of threads the next parallel loop will use (1 without OpenMP).
+inline int max_threads() {
+#if INSTA_DM_HAS_OPENMP
+  return omp_get_max_threads();
+#else
+  return 1;
+#endif
+}
+
+/// Sets the number of threads for later loops (no effect without OpenMP). n must be >= 1.
+inline void set_num_threads(int n) {
+  if (n < 1) throw std::invalid_argument("set_num_threads: argument 'n' must be >= 1, got " + std::to_string(n));
+#if INSTA_DM_HAS_OPENMP
+  omp_set_num_threads(n);
+#else
+  (void)n;
+#endif
+}
+
+}  // namespace insta_dm
