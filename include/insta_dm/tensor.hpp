@@ -29,8 +29,9 @@ class TensorView {
   using value_type = std::remove_const_t<T>;
   static constexpr int rank = N;
 
-  /// An undefined view: optional arguments and outputs use it to mean "not given".
-  TensorView() = default;
+  /// An undefined view: optional arguments and outputs use it to mean "not given". (A defined view
+  /// may be empty: an extent of 0, possibly with a null data pointer.)
+  TensorView() { shape_.fill(-1); }
 
   /// A view with explicit strides (in elements, may be any sign or zero for broadcasting reads).
   TensorView(T* data, const std::array<Index, N>& shape, const std::array<Index, N>& strides)
@@ -50,13 +51,14 @@ class TensorView {
   TensorView(const TensorView<U, N>& other)  // NOLINT: implicit by design
       : data_(other.data()), shape_(other.shape()), strides_(other.strides()) {}
 
-  bool defined() const { return data_ != nullptr; }
+  bool defined() const { return shape_[0] >= 0; }
   T* data() const { return data_; }
   const std::array<Index, N>& shape() const { return shape_; }
   const std::array<Index, N>& strides() const { return strides_; }
   Index size(int d) const { return shape_[d]; }
   Index stride(int d) const { return strides_[d]; }
   Index numel() const {
+    if (!defined()) return 0;
     Index n = 1;
     for (Index s : shape_) n *= s;
     return n;

@@ -45,6 +45,8 @@ void check_shape(const char* function, const char* name, const TensorView<T, N>&
                          ", expected " + expected_string(expected));
     }
   }
+  if (view.numel() > 0 && view.data() == nullptr)
+    fail(function, std::string("argument '") + name + "' has shape " + shape_string(view.shape()) + " but no data");
 }
 
 /// As check_shape, for an optional argument: an undefined view passes.

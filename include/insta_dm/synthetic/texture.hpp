@@ -1,0 +1,211 @@
+// insta_dm/synthetic/texture.hpp: procedural solid textures for the synthetic scenes.
+//
+// Every colour is a pure function of a point in the surface's own frame (world coordinates for
+// the static world, object coordinates for a moving object, a direction for the sky), so a
+// texture moves rigidly with its surface: the same 3-D point has the same colour in every frame.
+// That is what makes warping frame t+1 into frame t with the true depth and motion reproduce
+// frame t up to the bilinear interpolation error.
+//
+// The building block is 3-D value noise with quintic (C2) interpolation of hashed lattice values,
+// summed over octaves (fBm), plus smooth (C1) stripes and pulses for lane markings and windows.
+// Nothing is flat: every material has noise on top of its pattern, and hard edges are avoided
+// (soft transitions of a few centimetres to decimetres) so that images are band-limited enough for
+// bilinear resampling; patterns on surfaces seen at grazing angles (road, facades) are stretched
+// along the road axis z, where perspective compresses them most.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+
+#include <Eigen/Core>
+
+#include "random.hpp"
+
+namespace insta_dm::synthetic {
+
+using Vec3 = Eigen::Vector3d;
+
+/// A hashed value in [0, 1) at an integer lattice point.
+inline double lattice_value(std::int64_t x, std::int64_t y, std::int64_t z, std::uint64_t seed) {
+  std::uint64_t h = seed;
+  h ^= static_cast<std::uint64_t>(x) * 0x9e3779b97f4a7c15ULL;
+  h ^= static_cast<std::uint64_t>(y) * 0xc2b2ae3d27d4eb4fULL;
+  h ^= static_cast<std::uint64_t>(z) * 0x165667b19e3779f9ULL;
+  return static_cast<double>(mix64(h) >> 11) * 0x1.0p-53;
+}
+
+/// The quintic fade 6t^5 - 15t^4 + 10t^3 (C2 at the lattice planes).
+inline double fade(double t) { return t * t * t * (t * (t * 6.0 - 15.0) + 10.0); }
+
+/// 3-D value noise in [0, 1]: trilinear interpolation (with quintic weights) of lattice values.
+inline double value_noise(const Vec3& p, std::uint64_t seed) {
+  const double fx = std::floor(p.x()), fy = std::floor(p.y()), fz = std::floor(p.z());
+  const std::int64_t ix = static_cast<std::int64_t>(fx), iy = static_cast<std::int64_t>(fy), iz = static_cast<std::int64_t>(fz);
+  const double tx = fade(p.x() - fx), ty = fade(p.y() - fy), tz = fade(p.z() - fz);
+  double c[2][2];
+  for (int dz = 0; dz < 2; ++dz)
+    for (int dy = 0; dy < 2; ++dy) {
+      const double a = lattice_value(ix, iy + dy, iz + dz, seed);
+      const double b = lattice_value(ix + 1, iy + dy, iz + dz, seed);
+      c[dz][dy] = a + (b - a) * tx;
+    }
+  const double y0 = c[0][0] + (c[0][1] - c[0][0]) * ty;
+  const double y1 = c[1][0] + (c[1][1] - c[1][0]) * ty;
+  return y0 + (y1 - y0) * tz;
+}
+
+/// Fractal sum of `octaves` value noises at frequencies 1, 2, 4, ... with amplitudes 1, 1/2, ...,
+/// normalised to [0, 1] (mean 0.5).
+inline double fbm(const Vec3& p, int octaves, std::uint64_t seed) {
+  double sum = 0, amp = 1, norm = 0, f = 1;
+  for (int o = 0; o < octaves; ++o) {
+    sum += amp * value_noise(p * f, hash_combine(seed, static_cast<std::uint64_t>(o)));
+    norm += amp;
+    amp *= 0.5;
+    f *= 2.0;
+  }
+  return sum / norm;
+}
+
+/// C1 smoothstep from 0 at e0 to 1 at e1.
+inline double smoothstep(double e0, double e1, double x) {
+  const double t = std::clamp((x - e0) / (e1 - e0), 0.0, 1.0);
+  return t * t * (3.0 - 2.0 * t);
+}
+
+/// A smooth bump of half-width w centred at 0: (1 + cos(pi d / w)) / 2 for |d| < w, else 0.
+inline double bump(double d, double w) {
+  const double a = std::abs(d) / w;
+  return a >= 1.0 ? 0.0 : 0.5 * (1.0 + std::cos(3.14159265358979323846 * a));
+}
+
+/// A periodic soft rectangle in [0, 1]: 1 over a fraction `duty` of each period, with smooth
+/// edges `soft` (in units of the period) wide, centred on the middle of each period.
+inline double soft_pulse(double x, double period, double duty, double soft) {
+  const double t = x / period - std::floor(x / period);
+  const double a = 0.5 * (1.0 - duty), b = 0.5 * (1.0 + duty);
+  return smoothstep(a - soft, a + soft, t) * (1.0 - smoothstep(b - soft, b + soft, t));
+}
+
+enum class MaterialKind : std::uint8_t { ground, facade, car, pedestrian, sky };
+
+/// The parameters of one surface's texture. Units are metres of the surface's own frame.
+struct Material {
+  MaterialKind kind = MaterialKind::facade;
+  std::uint64_t seed = 0;
+  Vec3 base{0.5, 0.5, 0.5};    ///< main colour
+  Vec3 accent{0.2, 0.2, 0.3};  ///< windows, lane markings, trousers, ...
+  Vec3 scale{1, 1, 1};         ///< noise cell size along the frame's x, y, z (anisotropy)
+  double period_h = 3.5;       ///< facade: window period along the facade
+  double period_v = 3.2;       ///< facade: window (storey) period in height
+  Vec3 size{1, 1, 1};          ///< objects: box extents (width x, height y, length z)
+  double road_half_width = 7;  ///< ground: |x| of the kerb
+  double lane_width = 3.5;     ///< ground: distance between lane lines
+};
+
+namespace detail {
+
+inline Vec3 clamp01(const Vec3& c) { return c.cwiseMax(0.02).cwiseMin(0.98); }
+
+inline Vec3 tint(const Vec3& p, std::uint64_t seed, double amount) {
+  return Vec3(1.0 + amount * (value_noise(p, hash_combine(seed, 101)) - 0.5),
+              1.0 + amount * (value_noise(p, hash_combine(seed, 102)) - 0.5),
+              1.0 + amount * (value_noise(p, hash_combine(seed, 103)) - 0.5));
+}
+
+inline Vec3 shade_ground(const Material& m, const Vec3& p) {
+  // Asphalt: noise stretched 5x along the road; sidewalk: larger slabs; soft kerb; solid lines.
+  const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
+  const double n = fbm(q, 3, m.seed);
+  const double ax = std::abs(p.x());
+  const double side = smoothstep(m.road_half_width - 0.2, m.road_half_width + 0.2, ax);
+  const Vec3 asphalt = m.base * (0.65 + 0.7 * n);
+  const double slabs = soft_pulse(p.z(), 3.0, 0.85, 0.06) * soft_pulse(p.x(), 1.5, 0.85, 0.1);
+  const Vec3 sidewalk = Vec3(0.62, 0.58, 0.52).cwiseProduct(Vec3::Constant(0.7 + 0.25 * slabs + 0.35 * n));
+  Vec3 c = asphalt * (1.0 - side) + sidewalk * side;
+  double mark = bump(ax - (m.road_half_width - 0.35), 0.2);  // edge lines
+  for (int k = 1; (k - 0.5) * m.lane_width < m.road_half_width - 1.0; ++k)  // lines between lanes
+    mark = std::max(mark, bump(ax - (k - 0.5) * m.lane_width, 0.2));
+  c += mark * (1.0 - side) * (m.accent * (0.85 + 0.3 * n) - c);
+  return clamp01(c.cwiseProduct(tint(q * 0.25, m.seed, 0.25)));
+}
+
+inline Vec3 shade_facade(const Material& m, const Vec3& p, int axis) {
+  // Tangent coordinates: along the facade (z for walls facing the road, x for walls facing the
+  // street axis) and the height y.
+  const double h = axis == 0 ? p.z() : p.x();
+  const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
+  const double n = fbm(q, 3, m.seed);
+  const double win = soft_pulse(h, m.period_h, 0.5, 0.1) * soft_pulse(p.y(), m.period_v, 0.45, 0.1);
+  const Vec3 wall = m.base * (0.7 + 0.6 * n);
+  const double glint = value_noise(q * 0.5, hash_combine(m.seed, 7));
+  const Vec3 glass = m.accent * (0.7 + 0.8 * glint);
+  Vec3 c = wall + win * (glass - wall);
+  return clamp01(c.cwiseProduct(tint(q * 0.3, m.seed, 0.2)));
+}
+
+inline Vec3 shade_car(const Material& m, const Vec3& p, int axis) {
+  const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
+  const double n = fbm(q, 3, m.seed);
+  const double yr = (p.y() + 0.5 * m.size.y()) / m.size.y();  // 0 at the roof, 1 at the bottom
+  const Vec3 body = m.base * (0.75 + 0.5 * n);
+  // Windows in the upper part of the sides, front and back; a dark band of tyres low on the sides.
+  const double along = axis == 0 ? p.z() / m.size.z() : (axis == 2 ? p.x() / m.size.x() : 0.0);
+  double win = smoothstep(0.08, 0.16, yr) * (1.0 - smoothstep(0.38, 0.46, yr));
+  win *= 1.0 - smoothstep(0.36, 0.44, std::abs(along));
+  if (axis == 1) win = 0.0;
+  const Vec3 glass = m.accent * (0.7 + 0.6 * n);
+  Vec3 c = body + win * (glass - body);
+  const double tyre = axis == 0 ? smoothstep(0.72, 0.8, yr) *
+                                      std::max(bump(p.z() - 0.3 * m.size.z(), 0.45), bump(p.z() + 0.3 * m.size.z(), 0.45))
+                                : 0.0;
+  c += tyre * (Vec3(0.08, 0.08, 0.09) * (0.8 + 0.4 * n) - c);
+  const double stripe = bump(yr - 0.6, 0.05);
+  c += 0.35 * stripe * (Vec3::Constant(0.9) - c);
+  return clamp01(c.cwiseProduct(tint(q * 0.5, m.seed, 0.2)));
+}
+
+inline Vec3 shade_pedestrian(const Material& m, const Vec3& p) {
+  const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
+  const double n = fbm(q, 3, m.seed);
+  const double yr = (p.y() + 0.5 * m.size.y()) / m.size.y();
+  const double legs = smoothstep(0.45, 0.52, yr);
+  const double head = 1.0 - smoothstep(0.1, 0.15, yr);
+  Vec3 c = m.base * (0.75 + 0.5 * n);
+  c += legs * (m.accent * (0.75 + 0.5 * n) - c);
+  c += head * (Vec3(0.8, 0.62, 0.5) * (0.85 + 0.3 * n) - c);
+  return clamp01(c);
+}
+
+inline Vec3 shade_sky(const Material& m, const Vec3& dir) {
+  const double elev = -dir.y();  // y points down
+  const double g = smoothstep(-0.05, 0.5, elev);
+  const Vec3 horizon(0.78, 0.82, 0.88), zenith(0.32, 0.5, 0.82);
+  Vec3 c = horizon + g * (zenith - horizon);
+  const double cloud = fbm(dir * 6.0, 4, m.seed);
+  c += smoothstep(0.35, 0.75, cloud) * 0.8 * (Vec3(0.95, 0.95, 0.97) - c);
+  return clamp01(c);
+}
+
+}  // namespace detail
+
+/// The colour (linear RGB in [0, 1]) of material `m` at point `p` of its own frame; `axis` is the
+/// frame axis (0 x, 1 y, 2 z) of the face's normal. For the sky, `p` is the unit direction.
+inline Vec3 shade(const Material& m, const Vec3& p, int axis) {
+  switch (m.kind) {
+    case MaterialKind::ground:
+      return detail::shade_ground(m, p);
+    case MaterialKind::facade:
+      return detail::shade_facade(m, p, axis);
+    case MaterialKind::car:
+      return detail::shade_car(m, p, axis);
+    case MaterialKind::pedestrian:
+      return detail::shade_pedestrian(m, p);
+    case MaterialKind::sky:
+    default:
+      return detail::shade_sky(m, p);
+  }
+}
+
+}  // namespace insta_dm::synthetic
