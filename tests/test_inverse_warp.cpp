@@ -155,8 +155,8 @@ namespace {
 struct ScalarLoss {
   Problem<double>& p;
   Tensor<double, 4> gw, gz, gr;
-  InverseWarpOptions opt;
-  ScalarLoss(Problem<double>& p_, std::uint64_t seed, InverseWarpOptions o)
+  Options opt;
+  ScalarLoss(Problem<double>& p_, std::uint64_t seed, Options o)
       : p(p_), gw({p_.B, p_.C, p_.H, p_.W}), gz({p_.B, 1, p_.H, p_.W}), gr({p_.B, p_.Cr, p_.H, p_.W}), opt(o) {
     Rng rng(seed);
     for (auto& v : gw.storage()) v = rng.uniform(-1, 1);
@@ -191,7 +191,7 @@ TEST_CASE("inverse_warp_backward matches finite differences for every input", "[
     // Make a few target points land behind the camera so that the Z clamp is exercised.
     p.depth(1, 0, 2, 3) = -1.0;
     p.depth(0, 0, 5, 0) = -0.5;
-    InverseWarpOptions opt;
+    Options opt;
     opt.padding = padding;
     ScalarLoss loss(p, 35, opt);
     Tensor<double, 4> g_image({2, 3, 6, 9}), g_depth({2, 1, 6, 9}), g_ref({2, 1, 6, 9});
@@ -337,7 +337,7 @@ TEST_CASE("bad input is rejected with the argument, the expected and the given s
   CHECK_THROWS_WITH(inverse_warp(in, {small_out.view(), {}, {}, o.sampled.view()}),
                     Contains("'warped' has shape (2, 3, 4, 4), expected (2, 3, 4, 5)"));
   CHECK_THROWS_WITH(inverse_warp(in, {o.warped.view(), {}, {}, {}}), Contains("'sampled_ref' is required"));
-  InverseWarpOptions opt;
+  Options opt;
   opt.min_depth = 0;
   CHECK_THROWS_WITH(inverse_warp(in, o.views(true), opt), Contains("'min_depth' must be finite and > 0, got 0"));
   in.ref_map = {};

@@ -12,6 +12,7 @@
 #pragma once
 
 #include "camera.hpp"
+#include "options.hpp"
 #include "parallel.hpp"
 #include "sampling.hpp"
 #include "se3.hpp"

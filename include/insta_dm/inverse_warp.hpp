@@ -25,17 +25,13 @@
 
 #include "camera.hpp"
 #include "detail/check.hpp"
+#include "options.hpp"
 #include "parallel.hpp"
 #include "sampling.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
-
-struct InverseWarpOptions {
-  double min_depth = 1e-3;          ///< Z clamp of the projection (the reference's 1e-3)
-  Padding padding = Padding::zeros; ///< outside the source image (the reference: zeros)
-};
 
 /// Eq. 2 for one pixel: (u_s, v_s, Z) of target pixel uv with depth `depth` under pose = P_{t->s}.
 /// Z = max(P_z, min_depth) is D^sc; with the clamp active Z is constant.
@@ -125,7 +121,7 @@ Vector6<T> read_pose(const TensorView<const T, 2>& pose, Index b) {
 /// Validates the inputs shared by forward and backward; returns {B, C, H, W, Cr}.
 template <class T>
 std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarpInputs<T>& in,
-                                               const InverseWarpOptions& opt) {
+                                               const Options& opt) {
   check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
   const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
   if (B < 1 || C < 1 || H < 1 || W < 1)
@@ -215,7 +211,7 @@ Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, 
 /// gradients, as in torch).
 template <class T>
 void inverse_warp(const InverseWarpInputs<T>& in, const InverseWarpOutputs<T>& out,
-                  const InverseWarpOptions& opt = {}) {
+                  const Options& opt = {}) {
   static_assert(std::is_floating_point<T>::value, "inverse_warp: T must be float or double");
   constexpr const char* fn = "inverse_warp";
   const auto dims = detail::check_inverse_warp_inputs(fn, in, opt);
@@ -263,7 +259,7 @@ void inverse_warp(const InverseWarpInputs<T>& in, const InverseWarpOutputs<T>& o
 template <class T>
 void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGradOutputs<T>& grad_out,
                            const InverseWarpGradInputs<T>& grad_in, InverseWarpWorkspace& ws,
-                           const InverseWarpOptions& opt = {}) {
+                           const Options& opt = {}) {
   static_assert(std::is_floating_point<T>::value, "inverse_warp_backward: T must be float or double");
   constexpr const char* fn = "inverse_warp_backward";
   const auto dims = detail::check_inverse_warp_inputs(fn, in, opt);

@@ -1,0 +1,103 @@
+// insta_dm/options.hpp: every convention on which the paper and the authors' released code
+// ("the reference") differ, in one object (DESIGN.md, "Where the reference code differs").
+// Options::paper() is the default; Options::reference() reproduces the released code. Each field
+// can also be set on its own. Each field names the function that reads it.
+#pragma once
+
+#include "camera.hpp"
+#include "sampling.hpp"
+
+namespace insta_dm {
+
+enum class Preset { paper, reference };
+
+/// Forward splat: which integer pixel a projected point lands on (forward_warp.hpp).
+enum class SplatRounding {
+  nearest,   ///< paper: round to the nearest pixel centre
+  truncate,  ///< reference: `.long()`, so x in (-1, 0) lands in column 0
+};
+
+/// How the forward-warped image is produced (forward_warp.hpp).
+enum class ForwardImageMode {
+  splat,             ///< paper: splat the image values with the z-buffer winner
+  inverse_resample,  ///< reference: splat depth only, inverse-warp the image with it and the
+                     ///< inverse pose; valid = forward-valid * inverse-valid
+};
+
+/// Rounding of warped masks back to {0, 1} after each warp (paper eq. 15).
+enum class MaskRounding {
+  ceil,   ///< paper: "round up" (any coverage counts)
+  round,  ///< reference: `.round()` (coverage >= 0.5 counts)
+};
+
+/// Object motion model (paper eq. 11).
+enum class ObjectMotion {
+  full,              ///< paper: 6-DoF per instance
+  translation_only,  ///< reference: translation per instance, rotation = ego rotation
+};
+
+/// Photometric term of L_r (eq. 21).
+enum class PhotometricForm {
+  paper,      ///< (1 - gamma) |I - I^|_1 + gamma (1 - SSIM)
+  reference,  ///< 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
+};
+
+/// Smoothness term L_s (eq. 23).
+enum class SmoothnessForm {
+  paper,      ///< sum of squared edge-aware depth gradients
+  reference,  ///< mean-normalised depth, L1 gradients weighted by exp(-mean |grad I|), first
+              ///< row/column zeroed, mean over H*W
+};
+
+/// The loss weights lambda of eq. 1.
+struct LossWeights {
+  double reconstruction = 1.0;  ///< lambda_r
+  double geometric = 0.5;       ///< lambda_g
+  double smoothness = 0.05;     ///< lambda_s
+  double translation = 0.1;     ///< lambda_t
+  double height = 0.001;        ///< lambda_h
+};
+
+struct Options {
+  // Geometry (camera.hpp, inverse_warp.hpp, forward_warp.hpp)
+  IntrinsicsConvention intrinsics = IntrinsicsConvention::exact;  ///< K^up of eq. 4
+  double min_depth = 1e-3;                                        ///< Z clamp of every projection
+  Padding padding = Padding::zeros;                               ///< inverse-warp sampling
+  int upsample = 2;                                               ///< alpha of eq. 3 / 4
+  SplatRounding splat_rounding = SplatRounding::nearest;
+  ForwardImageMode forward_image = ForwardImageMode::splat;
+  bool detach_forward_warp = false;  ///< reference: no gradient through the forward warp
+  // Instance-wise synthesis (eq. 7-20)
+  MaskRounding mask_rounding = MaskRounding::ceil;
+  ObjectMotion object_motion = ObjectMotion::full;
+  // Losses (eq. 21-25)
+  PhotometricForm photometric = PhotometricForm::paper;
+  double ssim_gamma = 0.8;  ///< gamma of eq. 21 (paper form only)
+  SmoothnessForm smoothness = SmoothnessForm::paper;
+  bool height_detach_mean_depth = true;  ///< L_h: 1/mean(D) treated as a constant (both do)
+  bool translation_prior_constant = true;  ///< L_t: t_p treated as a constant prior
+  LossWeights weights;
+
+  static Options paper() { return Options{}; }
+
+  static Options reference() {
+    Options o;
+    o.intrinsics = IntrinsicsConvention::reference;
+    o.upsample = 3;
+    o.splat_rounding = SplatRounding::truncate;
+    o.forward_image = ForwardImageMode::inverse_resample;
+    o.detach_forward_warp = true;
+    o.mask_rounding = MaskRounding::round;
+    o.object_motion = ObjectMotion::translation_only;
+    o.photometric = PhotometricForm::reference;
+    o.smoothness = SmoothnessForm::reference;
+    // The released code's weights: photometric 2, geometric 1, smoothness 0.1, object height 0.02;
+    // it has no L_t (a motion-field cycle loss instead).
+    o.weights = LossWeights{2.0, 1.0, 0.1, 0.0, 0.02};
+    return o;
+  }
+
+  static Options from(Preset preset) { return preset == Preset::reference ? reference() : paper(); }
+};
+
+}  // namespace insta_dm

@@ -1,0 +1,48 @@
+// The paper and reference presets (insta_dm/options.hpp) select every documented difference.
+#include <catch2/catch.hpp>
+
+#include <insta_dm/options.hpp>
+
+using namespace insta_dm;
+
+TEST_CASE("paper preset is the default and follows the paper", "[options][convention]") {
+  const Options p = Options::from(Preset::paper);
+  CHECK(p.intrinsics == IntrinsicsConvention::exact);
+  CHECK(p.upsample == 2);
+  CHECK(p.splat_rounding == SplatRounding::nearest);
+  CHECK(p.forward_image == ForwardImageMode::splat);
+  CHECK_FALSE(p.detach_forward_warp);
+  CHECK(p.mask_rounding == MaskRounding::ceil);
+  CHECK(p.object_motion == ObjectMotion::full);
+  CHECK(p.photometric == PhotometricForm::paper);
+  CHECK(p.ssim_gamma == 0.8);
+  CHECK(p.smoothness == SmoothnessForm::paper);
+  CHECK(p.min_depth == 1e-3);
+  CHECK(p.weights.reconstruction == 1.0);
+  CHECK(p.weights.geometric == 0.5);
+  CHECK(p.weights.smoothness == 0.05);
+  CHECK(p.weights.translation == 0.1);
+  CHECK(p.weights.height == 0.001);
+  const Options d;
+  CHECK(d.upsample == p.upsample);
+  CHECK(d.intrinsics == p.intrinsics);
+}
+
+TEST_CASE("reference preset reproduces the released code's choices", "[options][convention]") {
+  const Options r = Options::from(Preset::reference);
+  CHECK(r.intrinsics == IntrinsicsConvention::reference);
+  CHECK(r.upsample == 3);
+  CHECK(r.splat_rounding == SplatRounding::truncate);
+  CHECK(r.forward_image == ForwardImageMode::inverse_resample);
+  CHECK(r.detach_forward_warp);
+  CHECK(r.mask_rounding == MaskRounding::round);
+  CHECK(r.object_motion == ObjectMotion::translation_only);
+  CHECK(r.photometric == PhotometricForm::reference);
+  CHECK(r.smoothness == SmoothnessForm::reference);
+  CHECK(r.weights.reconstruction == 2.0);
+  CHECK(r.weights.geometric == 1.0);
+  CHECK(r.weights.smoothness == 0.1);
+  CHECK(r.weights.translation == 0.0);
+  CHECK(r.weights.height == 0.02);
+  CHECK(r.min_depth == 1e-3);  // the same clamp in both
+}
