@@ -8,7 +8,7 @@
 //     valid(p_t)   = [p_s in [0, W-1] x [0, H-1]]
 //     sampled(p_t) = M_s(p_s)          optional: any source map (e.g. D_s for L_g) at the same p_s
 // Since P = d A p + K t with A = K R K^-1, the kernel needs one 3x3 product per pixel
-// (detail::reproject_pixel evaluates it in displacement form, exact for the identity motion).
+// (detail/reprojection.hpp evaluates it in displacement form, exact for the identity motion).
 //
 // The dense API is shaped for autograd wrappers: `inverse_warp` fills caller-provided outputs, and
 // `inverse_warp_backward` recomputes the coordinates from the same inputs (nothing needs saving but
@@ -25,6 +25,7 @@
 
 #include "camera.hpp"
 #include "detail/check.hpp"
+#include "detail/reprojection.hpp"
 #include "options.hpp"
 #include "parallel.hpp"
 #include "sampling.hpp"
@@ -147,15 +148,11 @@ std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarp
   return {B, C, H, W, Cr};
 }
 
-/// Per-batch constants of the kernel. With p = (x, y, 1) and A = K R K^-1 = I + E,
-///     P = d A p + K t = d p + delta,   delta = d E p + c,   E = K (R - I) K^-1,  c = K t,
-/// and p_s = p + (delta_xy - p_xy delta_z) / (d + delta_z). Computing the displacement instead of
-/// P_xy / P_z keeps the identity motion exact (delta = 0: p_s = p, Z = d, bit for bit) and loses no
-/// precision otherwise.
+/// Per-batch constants of the kernel (see detail/reprojection.hpp): the target grid and the
+/// source image share K.
 template <class T>
 struct InverseWarpFrame {
-  Matrix3<T> E;
-  Vector3<T> c;
+  ReprojectionFrame<T> proj;
   Matrix3<T> K;
   Matrix3<T> K_inv;
   Vector6<T> pose;
@@ -167,39 +164,13 @@ InverseWarpFrame<T> inverse_warp_frame(const InverseWarpInputs<T>& in, Index b) 
   f.K = read_matrix3(in.K, b);
   f.K_inv = intrinsics_inverse(f.K);
   f.pose = read_pose(in.pose, b);
-  const Matrix3<T> R = euler2mat<T>(f.pose.template tail<3>());
-  f.E = f.K * (R - Matrix3<T>::Identity()) * f.K_inv;
-  f.c = f.K * f.pose.template head<3>();
+  f.proj = reprojection_frame<T>(f.K, f.K, euler2mat<T>(f.pose.template tail<3>()), f.pose.template head<3>());
   return f;
 }
 
-/// The source pixel of target pixel (x, y) with depth d: q = A p (so that P = d q + c), Z and p_s.
-template <class T>
-struct Reprojection {
-  Vector3<T> q;
-  T u, v, z;
-  bool clamped;  // P_z < min_depth: Z = min_depth, a constant
-};
-
 template <class T>
 Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, T d, T min_depth) {
-  Reprojection<T> r;
-  const T xf = T(x), yf = T(y);
-  const Vector3<T> e = f.E.col(0) * xf + f.E.col(1) * yf + f.E.col(2);
-  r.q = Vector3<T>(xf + e(0), yf + e(1), T(1) + e(2));
-  const Vector3<T> delta = d * e + f.c;
-  const T Pz = d + delta(2);
-  r.clamped = Pz < min_depth;  // NaN is not clamped: it propagates
-  if (!r.clamped) {
-    r.z = Pz;
-    r.u = xf + (delta(0) - xf * delta(2)) / Pz;
-    r.v = yf + (delta(1) - yf * delta(2)) / Pz;
-  } else {
-    r.z = min_depth;
-    r.u = (d * xf + delta(0)) / min_depth;
-    r.v = (d * yf + delta(1)) / min_depth;
-  }
-  return r;
+  return reproject_pixel(f.proj, T(x), T(y), d, min_depth);
 }
 
 }  // namespace detail

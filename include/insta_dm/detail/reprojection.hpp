@@ -1,0 +1,76 @@
+// insta_dm/detail/reprojection.hpp: the per-pixel kernel shared by inverse and forward warping.
+//
+// A pixel p = (x, y, 1) of a grid with intrinsics K_a and depth d moves to the grid with
+// intrinsics K_b under the pose [R | t] as
+//     P = K_b (R d K_a^-1 p + t) = d (S p + E p) + c,
+//     S = K_b K_a^-1,   E = K_b (R - I) K_a^-1,   c = K_b t.
+// With base = S p (an exact scale and shift when neither K has skew) and delta = d E p + c,
+//     Z = d + delta_z,   p_b = base + (delta_xy - base_xy delta_z) / Z.
+// This displacement form keeps the identity motion exact (delta = 0 gives p_b = base and Z = d
+// bit for bit) and loses no precision otherwise.
+#pragma once
+
+#include <Eigen/Core>
+
+#include "../camera.hpp"
+#include "../se3.hpp"
+
+namespace insta_dm::detail {
+
+template <class T>
+struct ReprojectionFrame {
+  Matrix3<T> S, E;
+  Vector3<T> c;
+};
+
+/// S = K_b K_a^-1, closed form when both are skew-free (so that equal K give S = I exactly).
+template <class T>
+Matrix3<T> grid_map(const Matrix3<T>& K_a, const Matrix3<T>& K_b) {
+  if (K_a(0, 1) != T(0) || K_b(0, 1) != T(0)) return K_b * intrinsics_inverse(K_a);
+  const T sx = K_b(0, 0) / K_a(0, 0), sy = K_b(1, 1) / K_a(1, 1);
+  Matrix3<T> S;
+  S << sx, T(0), K_b(0, 2) - sx * K_a(0, 2), T(0), sy, K_b(1, 2) - sy * K_a(1, 2), T(0), T(0), T(1);
+  return S;
+}
+
+template <class T>
+ReprojectionFrame<T> reprojection_frame(const Matrix3<T>& K_a, const Matrix3<T>& K_b, const Matrix3<T>& R,
+                                        const Vector3<T>& t) {
+  ReprojectionFrame<T> f;
+  f.S = grid_map(K_a, K_b);
+  f.E = K_b * (R - Matrix3<T>::Identity()) * intrinsics_inverse(K_a);
+  f.c = K_b * t;
+  return f;
+}
+
+/// Where pixel (x, y) with depth d lands: q = A p (so that P = d q + c), Z and (u, v).
+template <class T>
+struct Reprojection {
+  Vector3<T> q;
+  T u, v, z;
+  bool clamped;  // P_z < min_depth: Z = min_depth, a constant
+};
+
+template <class T>
+Reprojection<T> reproject_pixel(const ReprojectionFrame<T>& f, T x, T y, T d, T min_depth) {
+  Reprojection<T> r;
+  const T bx = f.S(0, 0) * x + f.S(0, 1) * y + f.S(0, 2);
+  const T by = f.S(1, 1) * y + f.S(1, 2);
+  const Vector3<T> e = f.E.col(0) * x + f.E.col(1) * y + f.E.col(2);
+  r.q = Vector3<T>(bx + e(0), by + e(1), T(1) + e(2));
+  const Vector3<T> delta = d * e + f.c;
+  const T Pz = d + delta(2);
+  r.clamped = Pz < min_depth;  // NaN is not clamped: it propagates
+  if (!r.clamped) {
+    r.z = Pz;
+    r.u = bx + (delta(0) - bx * delta(2)) / Pz;
+    r.v = by + (delta(1) - by * delta(2)) / Pz;
+  } else {
+    r.z = min_depth;
+    r.u = (d * bx + delta(0)) / min_depth;
+    r.v = (d * by + delta(1)) / min_depth;
+  }
+  return r;
+}
+
+}  // namespace insta_dm::detail
