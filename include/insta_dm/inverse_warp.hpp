@@ -322,11 +322,8 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
         }
         if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
         if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
-          const double dp[3] = {double(d) * double(x), double(d) * double(y), double(d)};
-          for (int i = 0; i < 3; ++i) {
-            acc[i] += gP[i];
-            for (int j = 0; j < 3; ++j) acc[3 + 3 * i + j] += double(gP[i]) * dp[j];
-          }
+          const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
+          detail::accumulate_pose_sums(acc, g, double(d), double(x), double(y));
         }
       }
       if (want_pose) {
@@ -336,7 +333,7 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
     }
   }
   if (!want_pose) return;
-  // dL/dt = K^T sum dL/dP;  dL/dr_k = < K dR_k K^-1, sum dL/dP (d p)^T >   (P = d K R K^-1 p + K t)
+  // Pose gradients from the per-row sums, reduced in row order (detail::pose_gradient_from_sums).
   for (Index b = 0; b < B; ++b) {
     double sum[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
     for (Index y = 0; y < H; ++y) {
@@ -344,20 +341,8 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
       for (int k = 0; k < 12; ++k) sum[k] += src[k];
     }
     const auto& f = frames[static_cast<std::size_t>(b)];
-    const Matrix3<double> K = f.K.template cast<double>();
-    const Matrix3<double> K_inv = f.K_inv.template cast<double>();
-    const Vector3<double> gP(sum[0], sum[1], sum[2]);
-    Matrix3<double> S;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) S(i, j) = sum[3 + 3 * i + j];
-    Eigen::Matrix<double, 9, 3> J_R;
-    euler2mat<double>(f.pose.template tail<3>().template cast<double>(), J_R);
-    const Vector3<double> g_t = K.transpose() * gP;
-    for (int k = 0; k < 3; ++k) {
-      const Matrix3<double> Bk = K * Eigen::Map<const Matrix3<double>>(J_R.col(k).data()) * K_inv;
-      grad_in.pose(b, k) = static_cast<T>(g_t(k));
-      grad_in.pose(b, 3 + k) = static_cast<T>((Bk.array() * S.array()).sum());
-    }
+    const Vector6<double> g = detail::pose_gradient_from_sums<T>(f.K, f.K, f.pose.template tail<3>(), sum);
+    for (int k = 0; k < 6; ++k) grad_in.pose(b, k) = static_cast<T>(g(k));
   }
 }
 

@@ -73,4 +73,32 @@ Reprojection<T> reproject_pixel(const ReprojectionFrame<T>& f, T x, T y, T d, T 
   return r;
 }
 
+/// Per-pixel accumulation of a pose gradient: with P = K_b (R d K_a^-1 p + t) and g = dL/dP,
+///     dL/dt = K_b^T sum g,    dL/dr_k = < K_b dR_k K_a^-1, sum g (d p)^T >,
+/// so 12 sums (sum g, then sum g (d p)^T row-major) per pixel set are all that is needed.
+inline void accumulate_pose_sums(double* sums, const double g[3], double d, double x, double y) {
+  const double dp[3] = {d * x, d * y, d};
+  for (int i = 0; i < 3; ++i) {
+    sums[i] += g[i];
+    for (int j = 0; j < 3; ++j) sums[3 + 3 * i + j] += g[i] * dp[j];
+  }
+}
+
+template <class T>
+Vector6<double> pose_gradient_from_sums(const Matrix3<T>& K_a, const Matrix3<T>& K_b, const Vector3<T>& euler,
+                                        const double* sums) {
+  const Matrix3<double> Kb = K_b.template cast<double>();
+  const Matrix3<double> Ka_inv = intrinsics_inverse<double>(K_a.template cast<double>());
+  Eigen::Matrix<double, 9, 3> J_R;
+  euler2mat<double>(euler.template cast<double>(), J_R);
+  Matrix3<double> S;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) S(i, j) = sums[3 + 3 * i + j];
+  Vector6<double> g;
+  g.head<3>() = Kb.transpose() * Vector3<double>(sums[0], sums[1], sums[2]);
+  for (int k = 0; k < 3; ++k)
+    g(3 + k) = ((Kb * Eigen::Map<const Matrix3<double>>(J_R.col(k).data()) * Ka_inv).array() * S.array()).sum();
+  return g;
+}
+
 }  // namespace insta_dm::detail
