@@ -1,0 +1,520 @@
+// insta_dm/instance_synthesis.hpp: instance-wise view synthesis and geometric consistency,
+// paper eq. 12-20, with the analytic backward.
+//
+// Synthesising the target frame t from the source frame s happens in two stages with the
+// Obj-PoseNet in between:
+//   A. forward_warp (forward_warp.hpp) of I_s and its masks with D_s and the ego-motion P^0_{s->t}
+//      (eq. 9, 10), then round_masks (masks.hpp): the intermediate frame I^fw, D^fw, M^fw;
+//      instance_images gives the Obj-PoseNet inputs (eq. 11), which predicts P^k_{t->s}.
+//   B. instance_reconstruction (this file), for every target pixel p with depth D_t(p):
+//        background (eq. 12)   I^iw,0 = M^0 (.) F_iw(I_s, D_t, P^0_{t->s})
+//        instance k (eq. 13)   I^{fw->iw,k} = F_iw(M^{fw,k} (.) I^fw, D_t, P^k_{t->s})
+//        masks (eq. 15)        M^k = round(F_iw(M^{fw,k}, D_t, P^k_{t->s}))   (Options::mask_rounding)
+//        image (eq. 14)        I^ = I^iw,0 + sum_k I^{fw->iw,k}
+//        valid (eq. 16)        M^ = M^0 + sum_k M^k
+//        inconsistency (17-19) Ddiff = M^0 dd(D^iw,0, D^sc,0) + sum_k M^k dd(D^{fw->iw,k}, D^sc,k)
+//                              dd(a, b) = |a - b| / (a + b), where D^iw,0 = D_s sampled with the
+//                              background motion, D^{fw->iw,k} = D^fw sampled with P^k, and D^sc the
+//                              computed depths of the two inverse warps (inverse_warp.hpp)
+//        weight (eq. 20)       V = (1 - Ddiff) (.) M^
+// Where dd's denominator is not positive (a point sampled outside the source, a = 0, and only
+// then with b = 0) we set dd = 1, gradient 0: such pixels carry no weight. Out-of-view samples
+// read 0 (zeros padding), so they get dd = 1 and V = 0 on their own.
+// An instance k of image b contributes only where its warped mask M^{fw,k} can be read: pixels
+// whose p_s falls outside the mask's bounding box (plus one pixel) are skipped, so sampling work
+// is bounded by the instances' extents; reprojection (a few flops per pixel and instance) is not.
+// Options::object_motion = translation_only (the released code) uses [t^k, r^0] for instance k:
+// its rotation is the ego rotation, which then receives that rotation gradient.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "camera.hpp"
+#include "detail/check.hpp"
+#include "detail/reprojection.hpp"
+#include "inverse_warp.hpp"
+#include "masks.hpp"
+#include "options.hpp"
+#include "parallel.hpp"
+#include "sampling.hpp"
+#include "se3.hpp"
+#include "tensor.hpp"
+
+namespace insta_dm {
+
+/// The largest number of instances per image instance_reconstruction accepts (N of the masks).
+constexpr Index kMaxInstancesPerImage = 32;
+
+template <class T>
+struct InstanceReconstructionInputs {
+  TensorView<const T, 4> source_image;  ///< I_s (B, C, H, W)
+  TensorView<const T, 4> source_depth;  ///< D_s (B, 1, H, W)
+  TensorView<const T, 4> target_depth;  ///< D_t (B, 1, H, W)
+  TensorView<const T, 4> background;    ///< M^0_{s,t} (B, 1, H, W), eq. 7
+  TensorView<const T, 2> ego_pose;      ///< P^0_{t->s} (B, 6)
+  TensorView<const T, 4> warped_image;  ///< I^fw_{s->t} (B, C, H, W), stage A
+  TensorView<const T, 4> warped_depth;  ///< D^fw_{s->t} (B, 1, H, W), stage A
+  TensorView<const T, 4> warped_masks;  ///< M^fw_{s->t} (B, N, H, W), stage A, rounded
+  TensorView<const T, 3> object_pose;   ///< P^k_{t->s} (B, N, 6)
+  TensorView<const T, 3> K;             ///< (B, 3, 3)
+};
+
+template <class T>
+struct InstanceReconstructionOutputs {
+  TensorView<T, 4> reconstruction;    ///< I^_{s->t}, eq. 14 (B, C, H, W)
+  TensorView<T, 4> valid_mask;        ///< M^_{s->t}, eq. 16 (B, 1, H, W)
+  TensorView<T, 4> inconsistency;     ///< D^diff_{s->t}, eq. 19 (B, 1, H, W)
+  TensorView<T, 4> weight;            ///< V_{s->t}, eq. 20 (B, 1, H, W)
+  TensorView<T, 4> propagated_masks;  ///< optional: M^{fw->iw,k}, eq. 15 (B, N, H, W)
+};
+
+/// Upstream gradients; undefined means zero. M^ and the propagated masks have none (rounded).
+template <class T>
+struct InstanceReconstructionGradOutputs {
+  TensorView<const T, 4> reconstruction;  ///< (B, C, H, W)
+  TensorView<const T, 4> inconsistency;   ///< (B, 1, H, W)
+  TensorView<const T, 4> weight;          ///< (B, 1, H, W)
+};
+
+/// Gradients to fill (overwritten); undefined ones are not computed.
+template <class T>
+struct InstanceReconstructionGradInputs {
+  TensorView<T, 4> source_image;  ///< (B, C, H, W)
+  TensorView<T, 4> source_depth;  ///< (B, 1, H, W)
+  TensorView<T, 4> target_depth;  ///< (B, 1, H, W)
+  TensorView<T, 2> ego_pose;      ///< (B, 6)
+  TensorView<T, 4> warped_image;  ///< (B, C, H, W)
+  TensorView<T, 4> warped_depth;  ///< (B, 1, H, W)
+  TensorView<T, 3> object_pose;   ///< (B, N, 6)
+};
+
+struct InstanceReconstructionWorkspace {
+  std::vector<double> row_sums;  // (B, H, 1 + N, 12) pose sums per target row
+};
+
+/// dd(a, b) = |a - b| / (a + b) of eq. 17-18 and its partial derivatives; 1 (no gradient) where
+/// a + b is not positive.
+template <class T>
+T depth_inconsistency(T a, T b, T* dd_da = nullptr, T* dd_db = nullptr) {
+  using std::abs;
+  const T s = a + b;
+  if (!(s > T(0))) {
+    if (dd_da) *dd_da = T(0);
+    if (dd_db) *dd_db = T(0);
+    return s == s ? T(1) : s;  // NaN stays NaN
+  }
+  const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
+  if (dd_da) *dd_da = sign * T(2) * b / (s * s);
+  if (dd_db) *dd_db = -sign * T(2) * a / (s * s);
+  return abs(a - b) / s;
+}
+
+namespace detail {
+
+template <class T>
+struct InstanceFrame {
+  ReprojectionFrame<T> proj;
+  Vector6<T> pose;      // the pose actually used (translation-only: ego rotation)
+  Index x0, x1, y0, y1;  // bounding box of M^fw,k; empty when x0 > x1
+};
+
+template <class T>
+struct SynthesisFrames {
+  std::vector<Matrix3<T>> K;
+  std::vector<ReprojectionFrame<T>> ego;
+  std::vector<Vector6<T>> ego_pose;
+  std::vector<InstanceFrame<T>> inst;  // (B, N)
+};
+
+template <class T>
+SynthesisFrames<T> synthesis_frames(const InstanceReconstructionInputs<T>& in, const Options& opt, Index B, Index N,
+                                    Index H, Index W) {
+  SynthesisFrames<T> f;
+  f.inst.resize(static_cast<std::size_t>(B * N));
+  for (Index b = 0; b < B; ++b) {
+    const Matrix3<T> K = read_matrix3(in.K, b);
+    const Vector6<T> ego = read_pose(in.ego_pose, b);
+    f.K.push_back(K);
+    f.ego_pose.push_back(ego);
+    f.ego.push_back(reprojection_frame<T>(K, K, euler2mat<T>(ego.template tail<3>()), ego.template head<3>()));
+    for (Index k = 0; k < N; ++k) {
+      auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
+      for (int j = 0; j < 6; ++j) fi.pose(j) = in.object_pose(b, k, j);
+      if (opt.object_motion == ObjectMotion::translation_only) fi.pose.template tail<3>() = ego.template tail<3>();
+      fi.proj = reprojection_frame<T>(K, K, euler2mat<T>(fi.pose.template tail<3>()), fi.pose.template head<3>());
+    }
+  }
+  // Bounding boxes of the warped masks.
+  INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+  for (Index i = 0; i < B * N; ++i) {
+    const Index b = i / N, k = i % N;
+    Index x0 = W, x1 = -1, y0 = H, y1 = -1;
+    for (Index y = 0; y < H; ++y)
+      for (Index x = 0; x < W; ++x)
+        if (in.warped_masks(b, k, y, x) != T(0)) {
+          x0 = std::min(x0, x);
+          x1 = std::max(x1, x);
+          y0 = std::min(y0, y);
+          y1 = std::max(y1, y);
+        }
+    auto& fi = f.inst[static_cast<std::size_t>(i)];
+    fi.x0 = x0;
+    fi.x1 = x1;
+    fi.y0 = y0;
+    fi.y1 = y1;
+  }
+  return f;
+}
+
+/// Everything of one target pixel: the background sample and each instance's.
+template <class T>
+struct PixelSample {
+  Reprojection<T> r;
+  BilinearStencil<T> s;
+  T mask = T(0);      // background mask, or the rounded propagated instance mask
+  T a = T(0), b = T(0), dd = T(0), dd_da = T(0), dd_db = T(0);  // dd(a, b), a sampled, b = Z
+  bool active = false;  // instance: p_s near the mask's bounding box
+};
+
+template <class T>
+struct PixelEvaluation {
+  PixelSample<T> bg;
+  std::array<PixelSample<T>, kMaxInstancesPerImage> inst;
+  T valid = T(0);   // M^
+  T incons = T(0);  // Ddiff
+};
+
+template <class T>
+void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, const Options& opt,
+                    Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e) {
+  const T min_depth = T(opt.min_depth);
+  const T d = in.target_depth(b, 0, y, x);
+  auto& bg = e.bg;
+  bg.r = reproject_pixel(f.ego[static_cast<std::size_t>(b)], T(x), T(y), d, min_depth);
+  bg.s = bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
+  bg.mask = in.background(b, 0, y, x);
+  e.valid = bg.mask;
+  e.incons = T(0);
+  if (bg.mask != T(0)) {
+    const auto sd = bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_depth.stride(2), in.source_depth.stride(3),
+                                     opt.padding);
+    bg.a = sd.sample(&in.source_depth(b, 0, 0, 0));
+    bg.b = bg.r.z;
+    bg.dd = depth_inconsistency(bg.a, bg.b, &bg.dd_da, &bg.dd_db);
+    e.incons += bg.mask * bg.dd;
+  }
+  for (Index k = 0; k < N; ++k) {
+    const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
+    auto& s = e.inst[static_cast<std::size_t>(k)];
+    s.active = false;
+    s.mask = T(0);
+    if (fi.x0 > fi.x1) continue;
+    s.r = reproject_pixel(fi.proj, T(x), T(y), d, min_depth);
+    if (!(s.r.u > T(fi.x0 - 1) && s.r.u < T(fi.x1 + 1) && s.r.v > T(fi.y0 - 1) && s.r.v < T(fi.y1 + 1))) continue;
+    s.active = true;
+    s.s = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
+    s.mask = round_mask_value(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
+    e.valid += s.mask;
+    if (s.mask != T(0)) {
+      const auto sd = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2), in.warped_depth.stride(3),
+                                       opt.padding);
+      s.a = sd.sample(&in.warped_depth(b, 0, 0, 0));
+      s.b = s.r.z;
+      s.dd = depth_inconsistency(s.a, s.b, &s.dd_da, &s.dd_db);
+      e.incons += s.mask * s.dd;
+    }
+  }
+}
+
+/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
+/// its derivatives along u and v.
+template <class T>
+T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image, T* du = nullptr, T* dv = nullptr) {
+  T v = T(0), gu = T(0), gv = T(0);
+  for (int i = 0; i < 4; ++i) {
+    const T mi = mask[s.offset[i]] * image[s.offset[i]];
+    v += s.weight[i] * mi;
+    gu += s.dweight_dx[i] * mi;
+    gv += s.dweight_dy[i] * mi;
+  }
+  if (du) *du = gu;
+  if (dv) *dv = gv;
+  return v;
+}
+
+template <class T>
+std::array<Index, 5> check_instance_reconstruction_inputs(const char* fn, const InstanceReconstructionInputs<T>& in,
+                                                          const Options& opt) {
+  check_shape(fn, "source_image", in.source_image, {kAny, kAny, kAny, kAny});
+  const Index B = in.source_image.size(0), C = in.source_image.size(1), H = in.source_image.size(2),
+              W = in.source_image.size(3);
+  if (B < 1 || C < 1 || H < 1 || W < 1)
+    fail(fn, "argument 'source_image' must be non-empty (B, C, H, W >= 1), got shape " +
+                 shape_string(in.source_image.shape()));
+  check_shape(fn, "source_depth", in.source_depth, {B, 1, H, W});
+  check_shape(fn, "target_depth", in.target_depth, {B, 1, H, W});
+  check_shape(fn, "background", in.background, {B, 1, H, W});
+  check_shape(fn, "ego_pose", in.ego_pose, {B, 6});
+  check_shape(fn, "warped_image", in.warped_image, {B, C, H, W});
+  check_shape(fn, "warped_depth", in.warped_depth, {B, 1, H, W});
+  check_shape(fn, "warped_masks", in.warped_masks, {B, kAny, H, W});
+  const Index N = in.warped_masks.size(1);
+  if (N > kMaxInstancesPerImage)
+    fail(fn, "argument 'warped_masks' has " + std::to_string(N) + " instances per image, at most " +
+                 std::to_string(kMaxInstancesPerImage) + " are supported");
+  check_shape(fn, "object_pose", in.object_pose, {B, N, 6});
+  check_shape(fn, "K", in.K, {B, 3, 3});
+  check_positive_finite(fn, "min_depth", opt.min_depth);
+  // The stencils of each sampled map are built from that map's strides, but the instance images
+  // read masks and image with one stencil: they must share the layout.
+  if (in.warped_masks.stride(2) != in.warped_image.stride(2) || in.warped_masks.stride(3) != in.warped_image.stride(3))
+    fail(fn, "arguments 'warped_image' and 'warped_masks' must have the same row and column strides");
+  for (Index b = 0; b < B; ++b) {
+    const std::string name = "K[" + std::to_string(b) + "]";
+    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
+    for (int j = 0; j < 6; ++j) {
+      using std::isfinite;
+      if (!isfinite(in.ego_pose(b, j))) fail(fn, "argument 'ego_pose' must be finite");
+      for (Index k = 0; k < N; ++k)
+        if (!isfinite(in.object_pose(b, k, j))) fail(fn, "argument 'object_pose' must be finite");
+    }
+  }
+  return {B, C, H, W, N};
+}
+
+}  // namespace detail
+
+/// Stage B of the instance-wise synthesis (eq. 12-20) for one direction s -> t; see the header.
+template <class T>
+void instance_reconstruction(const InstanceReconstructionInputs<T>& in, const InstanceReconstructionOutputs<T>& out,
+                             const Options& opt = {}) {
+  static_assert(std::is_floating_point<T>::value, "instance_reconstruction: T must be float or double");
+  constexpr const char* fn = "instance_reconstruction";
+  const auto dims = detail::check_instance_reconstruction_inputs(fn, in, opt);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3], N = dims[4];
+  detail::check_shape(fn, "reconstruction", out.reconstruction, {B, C, H, W});
+  detail::check_optional_shape(fn, "valid_mask", out.valid_mask, {B, 1, H, W});
+  detail::check_optional_shape(fn, "inconsistency", out.inconsistency, {B, 1, H, W});
+  detail::check_optional_shape(fn, "weight", out.weight, {B, 1, H, W});
+  detail::check_optional_shape(fn, "propagated_masks", out.propagated_masks, {B, N, H, W});
+  const auto frames = detail::synthesis_frames(in, opt, B, N, H, W);
+
+  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  for (Index b = 0; b < B; ++b) {
+    for (Index y = 0; y < H; ++y) {
+      detail::PixelEvaluation<T> e;
+      for (Index x = 0; x < W; ++x) {
+        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
+        for (Index c = 0; c < C; ++c) {
+          T v = e.bg.mask != T(0) ? e.bg.mask * e.bg.s.sample(&in.source_image(b, c, 0, 0)) : T(0);
+          for (Index k = 0; k < N; ++k) {
+            const auto& s = e.inst[static_cast<std::size_t>(k)];
+            if (s.active) v += detail::masked_sample(s.s, &in.warped_masks(b, k, 0, 0), &in.warped_image(b, c, 0, 0));
+          }
+          out.reconstruction(b, c, y, x) = v;
+        }
+        if (out.valid_mask.defined()) out.valid_mask(b, 0, y, x) = e.valid;
+        if (out.inconsistency.defined()) out.inconsistency(b, 0, y, x) = e.incons;
+        if (out.weight.defined()) out.weight(b, 0, y, x) = (T(1) - e.incons) * e.valid;
+        if (out.propagated_masks.defined())
+          for (Index k = 0; k < N; ++k) out.propagated_masks(b, k, y, x) = e.inst[static_cast<std::size_t>(k)].mask;
+      }
+    }
+  }
+}
+
+/// The backward of instance_reconstruction (rounded masks held fixed).
+template <class T>
+void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
+                                      const InstanceReconstructionGradOutputs<T>& grad_out,
+                                      const InstanceReconstructionGradInputs<T>& grad_in,
+                                      InstanceReconstructionWorkspace& ws, const Options& opt = {}) {
+  static_assert(std::is_floating_point<T>::value, "instance_reconstruction_backward: T must be float or double");
+  constexpr const char* fn = "instance_reconstruction_backward";
+  const auto dims = detail::check_instance_reconstruction_inputs(fn, in, opt);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3], N = dims[4];
+  detail::check_optional_shape(fn, "grad_out.reconstruction", grad_out.reconstruction, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_out.inconsistency", grad_out.inconsistency, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_out.weight", grad_out.weight, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.source_image", grad_in.source_image, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_in.source_depth", grad_in.source_depth, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.target_depth", grad_in.target_depth, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.ego_pose", grad_in.ego_pose, {B, 6});
+  detail::check_optional_shape(fn, "grad_in.warped_image", grad_in.warped_image, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_in.warped_depth", grad_in.warped_depth, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_in.object_pose", grad_in.object_pose, {B, N, 6});
+  const auto frames = detail::synthesis_frames(in, opt, B, N, H, W);
+  const auto& g_rec = grad_out.reconstruction;
+
+  // dL/dDdiff at a pixel: direct, plus through V = (1 - Ddiff) M^.
+  const auto grad_incons = [&](Index b, Index y, Index x, const detail::PixelEvaluation<T>& e) {
+    T g = grad_out.inconsistency.defined() ? grad_out.inconsistency(b, 0, y, x) : T(0);
+    if (grad_out.weight.defined()) g -= e.valid * grad_out.weight(b, 0, y, x);
+    return g;
+  };
+
+  // 1. Scatters into the sampled maps, one (b, plane) per iteration: race-free and deterministic.
+  //    Planes: source_image channels, source_depth, warped_image channels, warped_depth.
+  const Index planes_per_image = 2 * C + 2;
+  const bool any_scatter = grad_in.source_image.defined() || grad_in.source_depth.defined() ||
+                           grad_in.warped_image.defined() || grad_in.warped_depth.defined();
+  if (any_scatter) {
+    INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+    for (Index i = 0; i < B * planes_per_image; ++i) {
+      const Index b = i / planes_per_image, p = i % planes_per_image;
+      const int kind = p < C ? 0 : (p == C ? 1 : (p < 2 * C + 1 ? 2 : 3));  // I_s, D_s, I^fw, D^fw
+      const Index c = kind == 0 ? p : (kind == 2 ? p - C - 1 : 0);
+      const TensorView<T, 4>& dst = kind == 0   ? grad_in.source_image
+                                    : kind == 1 ? grad_in.source_depth
+                                    : kind == 2 ? grad_in.warped_image
+                                                : grad_in.warped_depth;
+      if (!dst.defined()) continue;
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x) dst(b, c, y, x) = T(0);
+      if ((kind == 0 || kind == 2) && !g_rec.defined()) continue;
+      if ((kind == 1 || kind == 3) && !grad_out.inconsistency.defined() && !grad_out.weight.defined()) continue;
+      T* plane = &dst(b, c, 0, 0);
+      detail::PixelEvaluation<T> e;
+      for (Index y = 0; y < H; ++y) {
+        for (Index x = 0; x < W; ++x) {
+          detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
+          if (kind == 0) {
+            if (e.bg.mask != T(0)) {
+              const auto s = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
+              s.scatter(plane, e.bg.mask * g_rec(b, c, y, x));
+            }
+          } else if (kind == 1) {
+            if (e.bg.mask != T(0)) {
+              const T g = grad_incons(b, y, x, e) * e.bg.mask * e.bg.dd_da;
+              const auto s = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
+              s.scatter(plane, g);
+            }
+          } else if (kind == 2) {
+            const T g = g_rec(b, c, y, x);
+            for (Index k = 0; k < N; ++k) {
+              const auto& s = e.inst[static_cast<std::size_t>(k)];
+              if (!s.active) continue;
+              // d/dI^fw of sum_i w_i M_i I_i: w_i M_i at tap i (the mask shares the image's strides)
+              const auto st = bilinear_stencil(s.r.u, s.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
+              const T* mask = &in.warped_masks(b, k, 0, 0);
+              for (int t = 0; t < 4; ++t) plane[st.offset[t]] += st.weight[t] * mask[s.s.offset[t]] * g;
+            }
+          } else {
+            const T gi = grad_incons(b, y, x, e);
+            for (Index k = 0; k < N; ++k) {
+              const auto& s = e.inst[static_cast<std::size_t>(k)];
+              if (!s.active || s.mask == T(0)) continue;
+              const auto st = bilinear_stencil(s.r.u, s.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
+              st.scatter(plane, gi * s.mask * s.dd_da);
+            }
+          }
+        }
+      }
+    }
+  }
+
+  // 2. Target depth and poses, through the coordinates and the computed depths.
+  const bool want_ego = grad_in.ego_pose.defined(), want_obj = grad_in.object_pose.defined();
+  const bool want_pose = want_ego || want_obj;
+  if (!grad_in.target_depth.defined() && !want_pose) return;
+  const Index slots = 1 + N;
+  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * slots * 12), 0.0);
+  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  for (Index b = 0; b < B; ++b) {
+    for (Index y = 0; y < H; ++y) {
+      detail::PixelEvaluation<T> e;
+      double* sums = want_pose ? &ws.row_sums[static_cast<std::size_t>((b * H + y) * slots * 12)] : nullptr;
+      for (Index x = 0; x < W; ++x) {
+        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
+        const T d = in.target_depth(b, 0, y, x);
+        const T gi = grad_incons(b, y, x, e);
+        T g_d = T(0);
+        // chain (du, dv, dZ) of one sample to P, then to d and the pose sums of `slot`
+        const auto chain = [&](const detail::Reprojection<T>& r, T gu, T gv, T gz, Index slot) {
+          T gP[3] = {gu / r.z, gv / r.z, T(0)};
+          if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
+          g_d += gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
+          if (sums && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
+            const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
+            detail::accumulate_pose_sums(sums + slot * 12, g, double(d), double(x), double(y));
+          }
+        };
+        // background
+        if (e.bg.mask != T(0)) {
+          T gu = T(0), gv = T(0);
+          if (g_rec.defined())
+            for (Index c = 0; c < C; ++c) {
+              const T g = e.bg.mask * g_rec(b, c, y, x);
+              const T* plane = &in.source_image(b, c, 0, 0);
+              gu += g * e.bg.s.sample_dx(plane);
+              gv += g * e.bg.s.sample_dy(plane);
+            }
+          const T ga = gi * e.bg.mask * e.bg.dd_da, gz = gi * e.bg.mask * e.bg.dd_db;
+          if (ga != T(0)) {
+            const auto sd = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, in.source_depth.stride(2),
+                                             in.source_depth.stride(3), opt.padding);
+            gu += ga * sd.sample_dx(&in.source_depth(b, 0, 0, 0));
+            gv += ga * sd.sample_dy(&in.source_depth(b, 0, 0, 0));
+          }
+          chain(e.bg.r, gu, gv, gz, 0);
+        }
+        // instances
+        for (Index k = 0; k < N; ++k) {
+          const auto& s = e.inst[static_cast<std::size_t>(k)];
+          if (!s.active) continue;
+          T gu = T(0), gv = T(0);
+          if (g_rec.defined())
+            for (Index c = 0; c < C; ++c) {
+              T du, dv;
+              detail::masked_sample(s.s, &in.warped_masks(b, k, 0, 0), &in.warped_image(b, c, 0, 0), &du, &dv);
+              gu += g_rec(b, c, y, x) * du;
+              gv += g_rec(b, c, y, x) * dv;
+            }
+          T gz = T(0);
+          if (s.mask != T(0)) {
+            const T ga = gi * s.mask * s.dd_da;
+            gz = gi * s.mask * s.dd_db;
+            if (ga != T(0)) {
+              const auto sd = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2),
+                                               in.warped_depth.stride(3), opt.padding);
+              gu += ga * sd.sample_dx(&in.warped_depth(b, 0, 0, 0));
+              gv += ga * sd.sample_dy(&in.warped_depth(b, 0, 0, 0));
+            }
+          }
+          chain(s.r, gu, gv, gz, 1 + k);
+        }
+        if (grad_in.target_depth.defined()) grad_in.target_depth(b, 0, y, x) = g_d;
+      }
+    }
+  }
+  if (!want_pose) return;
+  for (Index b = 0; b < B; ++b) {
+    std::vector<double> sum(static_cast<std::size_t>(slots * 12), 0.0);
+    for (Index y = 0; y < H; ++y) {
+      const double* src = &ws.row_sums[static_cast<std::size_t>((b * H + y) * slots * 12)];
+      for (Index j = 0; j < slots * 12; ++j) sum[static_cast<std::size_t>(j)] += src[j];
+    }
+    const Matrix3<T>& K = frames.K[static_cast<std::size_t>(b)];
+    Vector6<double> g_ego =
+        detail::pose_gradient_from_sums<T>(K, K, frames.ego_pose[static_cast<std::size_t>(b)].template tail<3>(), sum.data());
+    for (Index k = 0; k < N; ++k) {
+      const auto& fi = frames.inst[static_cast<std::size_t>(b * N + k)];
+      Vector6<double> g = detail::pose_gradient_from_sums<T>(K, K, fi.pose.template tail<3>(), &sum[static_cast<std::size_t>((1 + k) * 12)]);
+      if (opt.object_motion == ObjectMotion::translation_only) {
+        g_ego.template tail<3>() += g.template tail<3>();
+        g.template tail<3>().setZero();
+      }
+      if (want_obj)
+        for (int j = 0; j < 6; ++j) grad_in.object_pose(b, k, j) = static_cast<T>(g(j));
+    }
+    if (want_ego)
+      for (int j = 0; j < 6; ++j) grad_in.ego_pose(b, j) = static_cast<T>(g_ego(j));
+  }
+}
+
+}  // namespace insta_dm

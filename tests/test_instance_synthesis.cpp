@@ -1,0 +1,296 @@
+// Instance-wise reconstruction, paper eq. 12-20 (insta_dm/instance_synthesis.hpp), and the mask
+// helpers of insta_dm/masks.hpp: known answers, finite differences, determinism, errors.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <vector>
+
+#include <insta_dm/instance_synthesis.hpp>
+#include <insta_dm/masks.hpp>
+#include <insta_dm/warp.hpp>
+
+#include "numdiff.hpp"
+
+using namespace insta_dm;
+using insta_dm::test::Rng;
+using Catch::Matchers::Contains;
+
+TEST_CASE("background mask is 1 only where no instance of either frame is (eq. 7)", "[masks]") {
+  Tensor<float, 4> m1({1, 2, 1, 4}), m2({1, 1, 1, 4}), bg({1, 1, 1, 4});
+  m1(0, 0, 0, 0) = 1;
+  m1(0, 1, 0, 1) = 1;
+  m2(0, 0, 0, 1) = 1;
+  m2(0, 0, 0, 2) = 1;
+  background_mask<float>(m1.cview(), m2.cview(), bg.view());
+  CHECK(bg.storage() == std::vector<float>{0, 0, 0, 1});
+  Tensor<float, 4> wrong({2, 1, 1, 4});
+  CHECK_THROWS_WITH(background_mask<float>(m1.cview(), wrong.cview(), bg.view()),
+                    Contains("'masks_2' has shape (2, 1, 1, 4), expected (1, *, 1, 4)"));
+}
+
+TEST_CASE("mask rounding: ceil is round-up, round is torch's half-to-even", "[masks][convention]") {
+  Tensor<double, 4> m({1, 1, 1, 5});
+  m.storage() = {0.0, 1e-9, 0.5, 0.50001, 1.0};
+  Tensor<double, 4> c = m;
+  round_masks<double>(c.view(), MaskRounding::ceil);
+  CHECK(c.storage() == std::vector<double>{0, 1, 1, 1, 1});
+  round_masks<double>(m.view(), MaskRounding::round);
+  CHECK(m.storage() == std::vector<double>{0, 0, 0, 1, 1});
+}
+
+TEST_CASE("apply_mask and instance_images multiply; the adjoint sums over instances", "[masks]") {
+  Tensor<double, 4> img({1, 2, 2, 2}), masks({1, 2, 2, 2}), bg({1, 1, 2, 2}), out({1, 2, 2, 2});
+  for (Index i = 0; i < 8; ++i) img.data()[i] = double(i + 1);
+  masks(0, 0, 0, 0) = 1;
+  masks(0, 1, 1, 1) = 1;
+  bg(0, 0, 0, 1) = 1;
+  apply_mask<double>(img.cview(), bg.cview(), out.view());
+  CHECK(out.storage() == std::vector<double>{0, 2, 0, 0, 0, 6, 0, 0});
+  Tensor<double, 5> inst({1, 2, 2, 2, 2});
+  instance_images<double>(img.cview(), masks.cview(), inst.view());
+  CHECK(inst(0, 0, 1, 0, 0) == 5.0);
+  CHECK(inst(0, 1, 1, 1, 1) == 8.0);
+  CHECK(inst(0, 1, 0, 0, 0) == 0.0);
+  Tensor<double, 5> g({1, 2, 2, 2, 2}, 1.0);
+  Tensor<double, 4> gi({1, 2, 2, 2});
+  instance_images_backward<double>(masks.cview(), g.cview(), gi.view());
+  CHECK(gi.storage() == std::vector<double>{1, 0, 0, 1, 1, 0, 0, 1});
+}
+
+TEST_CASE("depth_inconsistency |a-b|/(a+b) and its derivatives", "[instance_synthesis][derivative]") {
+  double da, db;
+  CHECK(depth_inconsistency(3.0, 1.0, &da, &db) == Approx(0.5));
+  CHECK(da == Approx(2.0 * 1.0 / 16.0));
+  CHECK(db == Approx(-2.0 * 3.0 / 16.0));
+  const double h = 1e-6;
+  for (double a : {0.7, 2.0, 5.0})
+    for (double b : {1.1, 3.3}) {
+      depth_inconsistency(a, b, &da, &db);
+      CHECK(da == Approx((depth_inconsistency(a + h, b) - depth_inconsistency(a - h, b)) / (2 * h)).margin(1e-8));
+      CHECK(db == Approx((depth_inconsistency(a, b + h) - depth_inconsistency(a, b - h)) / (2 * h)).margin(1e-8));
+    }
+  CHECK(depth_inconsistency(0.0, 0.0, &da, &db) == 1.0);  // nothing sampled: full inconsistency
+  CHECK(da == 0.0);
+}
+
+namespace {
+
+/// Two frames with N instances: random content, one static background motion, object motions.
+struct SynthProblem {
+  Index B = 2, C = 3, H = 10, W = 14, N = 2;
+  Tensor<double, 4> src_image{{2, 3, 10, 14}}, src_depth{{2, 1, 10, 14}}, tgt_depth{{2, 1, 10, 14}},
+      background{{2, 1, 10, 14}}, warped_image{{2, 3, 10, 14}}, warped_depth{{2, 1, 10, 14}},
+      warped_masks{{2, 2, 10, 14}};
+  Tensor<double, 2> ego{{2, 6}};
+  Tensor<double, 3> obj{{2, 2, 6}}, K{{2, 3, 3}};
+  explicit SynthProblem(std::uint64_t seed) {
+    Rng rng(seed);
+    for (auto& v : src_image.storage()) v = rng.uniform(0, 1);
+    for (auto& v : warped_image.storage()) v = rng.uniform(0, 1);
+    for (auto& v : src_depth.storage()) v = rng.uniform(3, 5);
+    for (auto& v : tgt_depth.storage()) v = rng.uniform(3, 5);
+    for (auto& v : warped_depth.storage()) v = rng.uniform(3, 5);
+    for (Index b = 0; b < B; ++b) {
+      const Matrix3<double> Kb = intrinsics_matrix(12.0, 12.5, 6.3, 4.6);
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) K(b, i, j) = Kb(i, j);
+      for (int j = 0; j < 3; ++j) ego(b, j) = rng.uniform(-0.1, 0.1);
+      for (int j = 3; j < 6; ++j) ego(b, j) = rng.uniform(-0.03, 0.03);
+      for (Index k = 0; k < N; ++k) {
+        for (int j = 0; j < 3; ++j) obj(b, k, j) = rng.uniform(-0.1, 0.1);
+        for (int j = 3; j < 6; ++j) obj(b, k, j) = rng.uniform(-0.03, 0.03);
+      }
+      // instance 0: a block; instance 1: another block (image 1 has only instance 0)
+      for (Index y = 2; y < 6; ++y)
+        for (Index x = 3; x < 8; ++x) warped_masks(b, 0, y, x) = 1;
+      if (b == 0)
+        for (Index y = 5; y < 9; ++y)
+          for (Index x = 8; x < 12; ++x) warped_masks(b, 1, y, x) = 1;
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x) background(b, 0, y, x) = (x >= 3 && x < 8 && y >= 1 && y < 6) ? 0 : 1;
+    }
+  }
+  InstanceReconstructionInputs<double> inputs() const {
+    return {src_image.cview(),    src_depth.cview(),    tgt_depth.cview(),    background.cview(), ego.cview(),
+            warped_image.cview(), warped_depth.cview(), warped_masks.cview(), obj.cview(),        K.cview()};
+  }
+};
+
+struct SynthOut {
+  Tensor<double, 4> rec{{2, 3, 10, 14}}, valid{{2, 1, 10, 14}}, incons{{2, 1, 10, 14}}, weight{{2, 1, 10, 14}},
+      prop{{2, 2, 10, 14}};
+  InstanceReconstructionOutputs<double> views() {
+    return {rec.view(), valid.view(), incons.view(), weight.view(), prop.view()};
+  }
+};
+
+}  // namespace
+
+TEST_CASE("without instances the reconstruction is the masked inverse warp (eq. 12)", "[instance_synthesis]") {
+  SynthProblem p(61);
+  for (auto& v : p.warped_masks.storage()) v = 0;
+  SynthOut o;
+  instance_reconstruction(p.inputs(), o.views());
+  Tensor<double, 4> warped({2, 3, 10, 14}), zsc({2, 1, 10, 14}), sampled({2, 1, 10, 14});
+  inverse_warp<double>({p.src_image.cview(), p.tgt_depth.cview(), p.ego.cview(), p.K.cview(), p.src_depth.cview()},
+                       {warped.view(), {}, zsc.view(), sampled.view()});
+  for (Index b = 0; b < 2; ++b)
+    for (Index y = 0; y < 10; ++y)
+      for (Index x = 0; x < 14; ++x) {
+        const double m = p.background(b, 0, y, x);
+        for (Index c = 0; c < 3; ++c) CHECK(o.rec(b, c, y, x) == Approx(m * warped(b, c, y, x)).margin(1e-14));
+        CHECK(o.valid(b, 0, y, x) == m);
+        const double dd = m * depth_inconsistency(sampled(b, 0, y, x), zsc(b, 0, y, x));
+        CHECK(o.incons(b, 0, y, x) == Approx(dd).margin(1e-14));
+        CHECK(o.weight(b, 0, y, x) == Approx((1 - dd) * m).margin(1e-14));
+      }
+}
+
+TEST_CASE("static scene, identity motions: background + instances rebuild the frame (eq. 14, 16)",
+          "[instance_synthesis][convention]") {
+  SynthProblem p(62);
+  for (auto& v : p.ego.storage()) v = 0;
+  for (auto& v : p.obj.storage()) v = 0;
+  p.tgt_depth = p.src_depth;
+  p.warped_depth = p.src_depth;   // the forward warp of a static frame with identity motion
+  p.warped_image = p.src_image;
+  // background exactly the complement of the instances
+  for (Index b = 0; b < 2; ++b)
+    for (Index y = 0; y < 10; ++y)
+      for (Index x = 0; x < 14; ++x) {
+        double any = 0;
+        for (Index k = 0; k < 2; ++k) any = std::max(any, p.warped_masks(b, k, y, x));
+        p.background(b, 0, y, x) = 1 - any;
+      }
+  SynthOut o;
+  instance_reconstruction(p.inputs(), o.views());
+  CHECK(o.rec.storage() == p.src_image.storage());
+  for (double v : o.valid.storage()) CHECK(v == 1.0);
+  for (double v : o.incons.storage()) CHECK(v == 0.0);
+  CHECK(o.prop.storage() == p.warped_masks.storage());
+}
+
+namespace {
+
+struct SynthLoss {
+  SynthProblem& p;
+  Options opt;
+  Tensor<double, 4> g_rec{{2, 3, 10, 14}}, g_incons{{2, 1, 10, 14}}, g_weight{{2, 1, 10, 14}};
+  std::vector<double> base_masks;
+  SynthLoss(SynthProblem& p_, Options o) : p(p_), opt(o) {
+    Rng rng(63);
+    for (auto& v : g_rec.storage()) v = rng.uniform(-1, 1);
+    for (auto& v : g_incons.storage()) v = rng.uniform(-1, 1);
+    for (auto& v : g_weight.storage()) v = rng.uniform(-1, 1);
+    SynthOut o2;
+    instance_reconstruction(p.inputs(), o2.views(), opt);
+    base_masks = o2.prop.storage();
+  }
+  double operator()() const {
+    SynthOut o;
+    instance_reconstruction(p.inputs(), o.views(), opt);
+    REQUIRE(o.prop.storage() == base_masks);  // rounded masks fixed under the perturbation
+    double L = 0;
+    for (Index i = 0; i < g_rec.numel(); ++i) L += g_rec.data()[i] * o.rec.data()[i];
+    for (Index i = 0; i < g_incons.numel(); ++i)
+      L += g_incons.data()[i] * o.incons.data()[i] + g_weight.data()[i] * o.weight.data()[i];
+    return L;
+  }
+  double fd(double& x, double h) const {
+    const double x0 = x;
+    x = x0 + h;
+    const double lp = (*this)();
+    x = x0 - h;
+    const double lm = (*this)();
+    x = x0;
+    return (lp - lm) / (2 * h);
+  }
+};
+
+void check_synthesis_backward(const Options& opt) {
+  SynthProblem p(64);
+  SynthLoss loss(p, opt);
+  Tensor<double, 4> g_si({2, 3, 10, 14}, 9.0), g_sd({2, 1, 10, 14}, 9.0), g_td({2, 1, 10, 14}, 9.0),
+      g_wi({2, 3, 10, 14}, 9.0), g_wd({2, 1, 10, 14}, 9.0);
+  Tensor<double, 2> g_ego({2, 6}, 9.0);
+  Tensor<double, 3> g_obj({2, 2, 6}, 9.0);
+  InstanceReconstructionWorkspace ws;
+  instance_reconstruction_backward<double>(
+      p.inputs(), {loss.g_rec.cview(), loss.g_incons.cview(), loss.g_weight.cview()},
+      {g_si.view(), g_sd.view(), g_td.view(), g_ego.view(), g_wi.view(), g_wd.view(), g_obj.view()}, ws, opt);
+  const double h = 1e-6;
+  for (Index i = 0; i < g_td.numel(); ++i) CHECK(g_td.data()[i] == Approx(loss.fd(p.tgt_depth.data()[i], h)).epsilon(1e-6).margin(1e-7));
+  for (Index i = 0; i < g_sd.numel(); ++i) CHECK(g_sd.data()[i] == Approx(loss.fd(p.src_depth.data()[i], h)).epsilon(1e-6).margin(1e-7));
+  for (Index i = 0; i < g_wd.numel(); ++i) CHECK(g_wd.data()[i] == Approx(loss.fd(p.warped_depth.data()[i], h)).epsilon(1e-6).margin(1e-7));
+  for (Index i = 0; i < g_si.numel(); i += 2) CHECK(g_si.data()[i] == Approx(loss.fd(p.src_image.data()[i], 1e-3)).margin(1e-9));
+  for (Index i = 0; i < g_wi.numel(); i += 2) CHECK(g_wi.data()[i] == Approx(loss.fd(p.warped_image.data()[i], 1e-3)).margin(1e-9));
+  for (Index b = 0; b < 2; ++b) {
+    for (int j = 0; j < 6; ++j) CHECK(g_ego(b, j) == Approx(loss.fd(p.ego(b, j), h)).epsilon(1e-6).margin(1e-7));
+    for (Index k = 0; k < 2; ++k)
+      for (int j = 0; j < 6; ++j) CHECK(g_obj(b, k, j) == Approx(loss.fd(p.obj(b, k, j), h)).epsilon(1e-6).margin(1e-7));
+  }
+}
+
+}  // namespace
+
+TEST_CASE("instance_reconstruction_backward matches finite differences for every input",
+          "[instance_synthesis][derivative]") {
+  check_synthesis_backward(Options::paper());
+  Options round = Options::paper();
+  round.mask_rounding = MaskRounding::round;
+  check_synthesis_backward(round);
+}
+
+TEST_CASE("translation-only objects: rotation follows the ego motion and its gradient goes there",
+          "[instance_synthesis][derivative]") {
+  Options opt = Options::paper();
+  opt.object_motion = ObjectMotion::translation_only;
+  check_synthesis_backward(opt);  // the FD of object rotations is then 0, and the ego gets it
+  SynthProblem p(65);
+  SynthOut a, b;
+  instance_reconstruction(p.inputs(), a.views(), opt);
+  for (Index k = 0; k < 2; ++k) p.obj(0, k, 4) += 0.3;  // ignored rotation
+  instance_reconstruction(p.inputs(), b.views(), opt);
+  CHECK(a.rec.storage() == b.rec.storage());
+}
+
+TEST_CASE("instance_reconstruction is bitwise deterministic for 1 and 2 threads", "[instance_synthesis][parallel]") {
+  const int before = max_threads();
+  SynthProblem p(66);
+  std::vector<std::vector<double>> res[2];
+  for (int t : {1, 2}) {
+    set_num_threads(t);
+    SynthOut o;
+    instance_reconstruction(p.inputs(), o.views());
+    Tensor<double, 4> g({2, 3, 10, 14}, 0.3), gw({2, 1, 10, 14}, -0.7), g_si({2, 3, 10, 14}), g_sd({2, 1, 10, 14}),
+        g_td({2, 1, 10, 14}), g_wi({2, 3, 10, 14}), g_wd({2, 1, 10, 14});
+    Tensor<double, 2> g_ego({2, 6});
+    Tensor<double, 3> g_obj({2, 2, 6});
+    InstanceReconstructionWorkspace ws;
+    instance_reconstruction_backward<double>(p.inputs(), {g.cview(), {}, gw.cview()},
+                                             {g_si.view(), g_sd.view(), g_td.view(), g_ego.view(), g_wi.view(),
+                                              g_wd.view(), g_obj.view()},
+                                             ws);
+    res[t - 1] = {o.rec.storage(), o.weight.storage(), g_si.storage(), g_sd.storage(), g_td.storage(),
+                  g_wi.storage(),  g_wd.storage(),     g_ego.storage(), g_obj.storage()};
+  }
+  set_num_threads(before);
+  for (std::size_t k = 0; k < res[0].size(); ++k) CHECK(res[0][k] == res[1][k]);
+}
+
+TEST_CASE("instance_reconstruction rejects bad input", "[instance_synthesis][errors]") {
+  SynthProblem p(67);
+  SynthOut o;
+  auto in = p.inputs();
+  Tensor<double, 3> obj({2, 3, 6});
+  in.object_pose = obj.cview();
+  CHECK_THROWS_WITH(instance_reconstruction(in, o.views()),
+                    Contains("instance_reconstruction: argument 'object_pose' has shape (2, 3, 6), expected (2, 2, 6)"));
+  in = p.inputs();
+  Tensor<double, 4> many({2, 33, 10, 14});
+  in.warped_masks = many.cview();
+  CHECK_THROWS_WITH(instance_reconstruction(in, o.views()), Contains("33 instances per image, at most 32"));
+  in = p.inputs();
+  p.ego(1, 2) = std::nan("");
+  CHECK_THROWS_WITH(instance_reconstruction(in, o.views()), Contains("'ego_pose' must be finite"));
+}
