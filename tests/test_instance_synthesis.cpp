@@ -294,3 +294,98 @@ TEST_CASE("instance_reconstruction rejects bad input", "[instance_synthesis][err
   p.ego(1, 2) = std::nan("");
   CHECK_THROWS_WITH(instance_reconstruction(in, o.views()), Contains("'ego_pose' must be finite"));
 }
+
+namespace {
+
+/// A pair of frames for the full two-direction pipeline.
+struct PairProblem {
+  Index B = 1, C = 3, H = 9, W = 12, N = 1;
+  std::array<Tensor<double, 4>, 2> image{Tensor<double, 4>({1, 3, 9, 12}), Tensor<double, 4>({1, 3, 9, 12})};
+  std::array<Tensor<double, 4>, 2> depth{Tensor<double, 4>({1, 1, 9, 12}), Tensor<double, 4>({1, 1, 9, 12})};
+  std::array<Tensor<double, 4>, 2> masks{Tensor<double, 4>({1, 1, 9, 12}), Tensor<double, 4>({1, 1, 9, 12})};
+  std::array<Tensor<double, 2>, 2> ego{Tensor<double, 2>({1, 6}), Tensor<double, 2>({1, 6})};
+  std::array<Tensor<double, 3>, 2> obj{Tensor<double, 3>({1, 1, 6}), Tensor<double, 3>({1, 1, 6})};
+  Tensor<double, 3> K{{1, 3, 3}};
+  explicit PairProblem(std::uint64_t seed) {
+    Rng rng(seed);
+    for (int f = 0; f < 2; ++f) {
+      for (auto& v : image[f].storage()) v = rng.uniform(0, 1);
+      for (auto& v : depth[f].storage()) v = rng.uniform(3, 4);
+      for (Index y = 3; y < 7; ++y)
+        for (Index x = 3 + f; x < 8 + f; ++x) masks[f](0, 0, y, x) = 1;
+      for (int j = 0; j < 6; ++j) obj[f](0, 0, j) = rng.uniform(-0.02, 0.02);
+    }
+    ego[0](0, 2) = -0.15;
+    ego[0](0, 0) = 0.05;
+    ego[0](0, 4) = 0.01;
+    const Vector6<double> inv = pose_inverse<double>(Vector6<double>(ego[0].data()));
+    for (int j = 0; j < 6; ++j) ego[1](0, j) = inv(j) + rng.uniform(-0.01, 0.01);  // predicted: not exact
+    const Matrix3<double> Kb = intrinsics_matrix(10.0, 10.0, 5.6, 4.3);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) K(0, i, j) = Kb(i, j);
+  }
+  SynthesisInputs<double> inputs() const {
+    return {{image[0].cview(), image[1].cview()}, {depth[0].cview(), depth[1].cview()},
+            {masks[0].cview(), masks[1].cview()}, {ego[0].cview(), ego[1].cview()}, K.cview()};
+  }
+};
+
+}  // namespace
+
+TEST_CASE("InstanceWiseSynthesis: both directions, backward matches finite differences", "[instance_synthesis][derivative]") {
+  for (auto mode : {ForwardImageMode::splat, ForwardImageMode::inverse_resample}) {
+    PairProblem p(68);
+    Options opt;
+    opt.forward_image = mode;
+    // alpha = 1: with alpha > 1 the sub-pixels of one source pixel tie in depth up to rounding, and
+    // a 1e-6 step of the pose can swap z-buffer winners (test_forward_warp covers alpha 2 and 3).
+    opt.upsample = 1;
+    Rng rng(69);
+    std::array<Tensor<double, 4>, 2> g_rec{Tensor<double, 4>({1, 3, 9, 12}), Tensor<double, 4>({1, 3, 9, 12})};
+    std::array<Tensor<double, 4>, 2> g_w{Tensor<double, 4>({1, 1, 9, 12}), Tensor<double, 4>({1, 1, 9, 12})};
+    std::array<Tensor<double, 4>, 2> g_fw{Tensor<double, 4>({1, 3, 9, 12}), Tensor<double, 4>({1, 3, 9, 12})};
+    for (int d = 0; d < 2; ++d) {
+      for (auto& v : g_rec[d].storage()) v = rng.uniform(-1, 1);
+      for (auto& v : g_w[d].storage()) v = rng.uniform(-1, 1);
+      for (auto& v : g_fw[d].storage()) v = rng.uniform(-1, 1);
+    }
+    InstanceWiseSynthesis<double> syn(opt);
+    std::vector<std::int32_t> winners[2];
+    const auto loss = [&](bool record) {
+      syn.warp(p.inputs());
+      syn.reconstruct({p.obj[0].cview(), p.obj[1].cview()});
+      double L = 0;
+      for (int d = 0; d < 2; ++d) {
+        const auto& D = syn.direction(d);
+        if (record)
+          winners[d] = D.source_index.storage();
+        else
+          REQUIRE(D.source_index.storage() == winners[d]);
+        for (Index i = 0; i < g_rec[d].numel(); ++i) L += g_rec[d].data()[i] * D.reconstruction.data()[i];
+        for (Index i = 0; i < g_w[d].numel(); ++i) L += g_w[d].data()[i] * D.weight.data()[i];
+        for (Index i = 0; i < g_fw[d].numel(); ++i) L += g_fw[d].data()[i] * D.warped_image.data()[i];
+      }
+      return L;
+    };
+    loss(true);
+    std::array<Tensor<double, 4>, 2> gd{Tensor<double, 4>({1, 1, 9, 12}), Tensor<double, 4>({1, 1, 9, 12})};
+    std::array<Tensor<double, 2>, 2> ge{Tensor<double, 2>({1, 6}), Tensor<double, 2>({1, 6})};
+    std::array<Tensor<double, 3>, 2> go{Tensor<double, 3>({1, 1, 6}), Tensor<double, 3>({1, 1, 6})};
+    syn.backward({{g_rec[0].cview(), g_rec[1].cview()}, {}, {g_w[0].cview(), g_w[1].cview()}, {g_fw[0].cview(), g_fw[1].cview()}},
+                 {{gd[0].view(), gd[1].view()}, {ge[0].view(), ge[1].view()}, {go[0].view(), go[1].view()}});
+    const auto fd = [&](double& x) {
+      const double h = 1e-6, x0 = x;
+      x = x0 + h;
+      const double lp = loss(false);
+      x = x0 - h;
+      const double lm = loss(false);
+      x = x0;
+      return (lp - lm) / (2 * h);
+    };
+    for (int f = 0; f < 2; ++f) {
+      for (Index i = 0; i < gd[f].numel(); i += 3) CHECK(gd[f].data()[i] == Approx(fd(p.depth[f].data()[i])).epsilon(1e-5).margin(1e-6));
+      for (int j = 0; j < 6; ++j) CHECK(ge[f](0, j) == Approx(fd(p.ego[f](0, j))).epsilon(1e-5).margin(1e-6));
+      for (int j = 0; j < 6; ++j) CHECK(go[f](0, 0, j) == Approx(fd(p.obj[f](0, 0, j))).epsilon(1e-5).margin(1e-6));
+    }
+  }
+}

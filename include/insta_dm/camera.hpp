@@ -141,13 +141,14 @@ Vector3<T> backproject(const Matrix3<T>& K_inv, const Vector2<T>& uv, const T& d
   return depth * ray;
 }
 
-/// uv = (K X)_{0,1} / max(Z, min_depth), the reference's cam2pixel (Z clamped below, not rejected).
+/// uv = (K X)_{0,1} / max(Z, min_depth), the reference's cam2pixel (Z clamped below, not rejected;
+/// NaN propagates).
 /// @param[out] J_uv_X d uv / dX (2x3); with the clamp active, Z is a constant.
 template <class T>
 Vector2<T> project(const Matrix3<T>& K, const Vector3<T>& X, const T& min_depth,
                    OptionalJacobian<T, 2, 3> J_uv_X = std::nullopt) {
   const Vector3<T> P = K * X;
-  const bool clamped = !(P(2) > min_depth);
+  const bool clamped = P(2) < min_depth;  // NaN is not clamped: it propagates
   const T z = clamped ? min_depth : P(2);
   const Vector2<T> uv(P(0) / z, P(1) / z);
   if (J_uv_X) {

@@ -37,6 +37,7 @@
 #include "camera.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
+#include "forward_warp.hpp"
 #include "inverse_warp.hpp"
 #include "masks.hpp"
 #include "options.hpp"
@@ -516,5 +517,183 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
       for (int j = 0; j < 6; ++j) grad_in.ego_pose(b, j) = static_cast<T>(g_ego(j));
   }
 }
+
+}  // namespace insta_dm
+
+namespace insta_dm {
+
+/// The frames of one training pair and their predicted depths and ego-motions. Index 0 is frame 1,
+/// index 1 frame 2; direction d synthesises frame 1 - d from frame d.
+template <class T>
+struct SynthesisInputs {
+  std::array<TensorView<const T, 4>, 2> image;     ///< I_1, I_2 (B, C, H, W)
+  std::array<TensorView<const T, 4>, 2> depth;     ///< D_1, D_2 (B, 1, H, W)
+  std::array<TensorView<const T, 4>, 2> masks;     ///< M_1, M_2 (B, N, H, W), matched ids
+  std::array<TensorView<const T, 2>, 2> ego_pose;  ///< P^0_{1->2}, P^0_{2->1} (B, 6)
+  TensorView<const T, 3> K;                        ///< (B, 3, 3)
+};
+
+/// Gradients of one direction's outputs (undefined = zero), plus any gradient that reaches the
+/// forward-warped image through the Obj-PoseNet input (eq. 11).
+template <class T>
+struct SynthesisGradOutputs {
+  std::array<TensorView<const T, 4>, 2> reconstruction;  ///< per direction (B, C, H, W)
+  std::array<TensorView<const T, 4>, 2> inconsistency;   ///< (B, 1, H, W)
+  std::array<TensorView<const T, 4>, 2> weight;          ///< (B, 1, H, W)
+  std::array<TensorView<const T, 4>, 2> warped_image;    ///< (B, C, H, W)
+};
+
+template <class T>
+struct SynthesisGradInputs {
+  std::array<TensorView<T, 4>, 2> depth;        ///< D_1, D_2 (B, 1, H, W)
+  std::array<TensorView<T, 2>, 2> ego_pose;     ///< P^0_{1->2}, P^0_{2->1} (B, 6)
+  std::array<TensorView<T, 3>, 2> object_pose;  ///< per direction: P^k_{t->s} (B, N, 6)
+};
+
+/// The whole instance-wise synthesis of a pair in both directions (eq. 7-20), holding every
+/// intermediate and workspace so that repeated calls reuse memory:
+///   1. warp(in)                 stage A for both directions: background masks, forward-warped
+///                               images, depths and rounded masks (the Obj-PoseNet inputs);
+///   2. reconstruct(object_pose) stage B with the predicted object motions, direction d taking
+///                               P^k_{t->s} (B, N, 6) for its source s = d, target t = 1 - d;
+///   3. backward(grads, out)     everything back to depths, ego poses and object poses.
+template <class T>
+class InstanceWiseSynthesis {
+ public:
+  struct Direction {
+    Tensor<T, 4> background, warped_image, warped_depth, warped_valid, warped_masks;
+    Tensor<std::int32_t, 4> source_index;
+    Tensor<T, 4> reconstruction, valid_mask, inconsistency, weight, propagated_masks;
+    TensorView<const T, 3> object_pose;
+    ForwardWarpWorkspace<T> forward_ws;
+    InstanceReconstructionWorkspace reconstruction_ws;
+    Tensor<T, 4> g_source_depth, g_target_depth, g_warped_image, g_warped_depth, g_fw_depth;
+    Tensor<T, 2> g_ego_bg, g_ego_fw;
+  };
+
+  explicit InstanceWiseSynthesis(Options options = {}) : opt_(options) {}
+  const Options& options() const { return opt_; }
+  const Direction& direction(int d) const { return dir_[static_cast<std::size_t>(d)]; }
+
+  /// Stage A for both directions. The views in `in` must stay valid until backward returns.
+  void warp(const SynthesisInputs<T>& in) {
+    constexpr const char* fn = "InstanceWiseSynthesis::warp";
+    detail::check_shape(fn, "image[0]", in.image[0], {detail::kAny, detail::kAny, detail::kAny, detail::kAny});
+    const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
+    detail::check_shape(fn, "image[1]", in.image[1], {B, C, H, W});
+    detail::check_shape(fn, "masks[0]", in.masks[0], {B, detail::kAny, H, W});
+    const Index N = in.masks[0].size(1);
+    detail::check_shape(fn, "masks[1]", in.masks[1], {B, N, H, W});
+    in_ = in;
+    for (int d = 0; d < 2; ++d) {
+      auto& D = dir_[static_cast<std::size_t>(d)];
+      resize(D.background, {B, 1, H, W});
+      resize(D.warped_image, {B, C, H, W});
+      resize(D.warped_depth, {B, 1, H, W});
+      resize(D.warped_valid, {B, 1, H, W});
+      resize(D.warped_masks, {B, N, H, W});
+      if (D.source_index.shape() != std::array<Index, 4>{B, 1, H, W}) D.source_index = Tensor<std::int32_t, 4>({B, 1, H, W});
+      background_mask<T>(in.masks[0], in.masks[1], D.background.view());
+      forward_warp<T>(forward_inputs(d), forward_outputs(d), D.forward_ws, opt_);
+      round_masks<T>(D.warped_masks.view(), opt_.mask_rounding);
+    }
+  }
+
+  /// Stage B for both directions with object_pose[d] = P^k_{t->s} of direction d (B, N, 6).
+  void reconstruct(const std::array<TensorView<const T, 3>, 2>& object_pose) {
+    for (int d = 0; d < 2; ++d) {
+      auto& D = dir_[static_cast<std::size_t>(d)];
+      D.object_pose = object_pose[static_cast<std::size_t>(d)];
+      const auto sh = D.warped_image.shape();
+      resize(D.reconstruction, sh);
+      resize(D.valid_mask, {sh[0], 1, sh[2], sh[3]});
+      resize(D.inconsistency, {sh[0], 1, sh[2], sh[3]});
+      resize(D.weight, {sh[0], 1, sh[2], sh[3]});
+      resize(D.propagated_masks, D.warped_masks.shape());
+      instance_reconstruction<T>(reconstruction_inputs(d),
+                                 {D.reconstruction.view(), D.valid_mask.view(), D.inconsistency.view(),
+                                  D.weight.view(), D.propagated_masks.view()},
+                                 opt_);
+    }
+  }
+
+  /// Gradients of both directions back to depths, ego poses and object poses (overwritten).
+  void backward(const SynthesisGradOutputs<T>& g, const SynthesisGradInputs<T>& out) {
+    const auto sh = dir_[0].warped_image.shape();
+    const Index B = sh[0], C = sh[1], H = sh[2], W = sh[3];
+    for (auto& v : out.depth)
+      if (v.defined()) fill(v, T(0));
+    for (auto& v : out.ego_pose)
+      if (v.defined())
+        for (Index b = 0; b < v.size(0); ++b)
+          for (Index j = 0; j < 6; ++j) v(b, j) = T(0);
+    for (int d = 0; d < 2; ++d) {
+      auto& D = dir_[static_cast<std::size_t>(d)];
+      const int s = d, t = 1 - d;
+      resize(D.g_source_depth, {B, 1, H, W});
+      resize(D.g_target_depth, {B, 1, H, W});
+      resize(D.g_warped_image, {B, C, H, W});
+      resize(D.g_warped_depth, {B, 1, H, W});
+      resize(D.g_fw_depth, {B, 1, H, W});
+      if (D.g_ego_bg.shape() != std::array<Index, 2>{B, 6}) D.g_ego_bg = Tensor<T, 2>({B, 6});
+      if (D.g_ego_fw.shape() != std::array<Index, 2>{B, 6}) D.g_ego_fw = Tensor<T, 2>({B, 6});
+      instance_reconstruction_backward<T>(
+          reconstruction_inputs(d), {g.reconstruction[d], g.inconsistency[d], g.weight[d]},
+          {{}, D.g_source_depth.view(), D.g_target_depth.view(), D.g_ego_bg.view(), D.g_warped_image.view(),
+           D.g_warped_depth.view(), out.object_pose[d]},
+          D.reconstruction_ws, opt_);
+      if (g.warped_image[d].defined()) add(D.g_warped_image.view(), g.warped_image[d]);
+      forward_warp_backward<T>(forward_inputs(d), forward_outputs(d),
+                               {D.g_warped_image.cview(), D.g_warped_depth.cview()},
+                               {{}, D.g_fw_depth.view(), D.g_ego_fw.view()}, D.forward_ws, opt_);
+      if (out.depth[s].defined()) {
+        add(out.depth[s], D.g_source_depth.cview());
+        add(out.depth[s], D.g_fw_depth.cview());
+      }
+      if (out.depth[t].defined()) add(out.depth[t], D.g_target_depth.cview());
+      for (Index b = 0; b < B; ++b)
+        for (Index j = 0; j < 6; ++j) {
+          if (out.ego_pose[t].defined()) out.ego_pose[t](b, j) += D.g_ego_bg(b, j);  // P^0_{t->s}
+          if (out.ego_pose[s].defined()) out.ego_pose[s](b, j) += D.g_ego_fw(b, j);  // P^0_{s->t}
+        }
+    }
+  }
+
+ private:
+  static void resize(Tensor<T, 4>& t, const std::array<Index, 4>& shape) {
+    if (t.shape() != shape) t = Tensor<T, 4>(shape);
+  }
+  static void fill(const TensorView<T, 4>& v, T value) {
+    for (Index b = 0; b < v.size(0); ++b)
+      for (Index c = 0; c < v.size(1); ++c)
+        for (Index y = 0; y < v.size(2); ++y)
+          for (Index x = 0; x < v.size(3); ++x) v(b, c, y, x) = value;
+  }
+  static void add(const TensorView<T, 4>& dst, const TensorView<const T, 4>& src) {
+    for (Index b = 0; b < dst.size(0); ++b)
+      for (Index c = 0; c < dst.size(1); ++c)
+        for (Index y = 0; y < dst.size(2); ++y)
+          for (Index x = 0; x < dst.size(3); ++x) dst(b, c, y, x) += src(b, c, y, x);
+  }
+  ForwardWarpInputs<T> forward_inputs(int d) const {
+    return {in_.image[d], in_.depth[d], in_.ego_pose[d], in_.K, in_.masks[d]};
+  }
+  ForwardWarpOutputs<T> forward_outputs(int d) {
+    auto& D = dir_[static_cast<std::size_t>(d)];
+    return {D.warped_image.view(), D.warped_depth.view(), D.warped_valid.view(), D.warped_masks.view(),
+            D.source_index.view()};
+  }
+  InstanceReconstructionInputs<T> reconstruction_inputs(int d) const {
+    const auto& D = dir_[static_cast<std::size_t>(d)];
+    const int s = d, t = 1 - d;
+    return {in_.image[s],          in_.depth[s],          in_.depth[t],          D.background.cview(),
+            in_.ego_pose[t],       D.warped_image.cview(), D.warped_depth.cview(), D.warped_masks.cview(),
+            D.object_pose,         in_.K};
+  }
+
+  Options opt_;
+  SynthesisInputs<T> in_;
+  std::array<Direction, 2> dir_;
+};
 
 }  // namespace insta_dm

@@ -48,7 +48,7 @@ Vector3<T> reproject(const Matrix3<T>& K, const Vector6<T>& pose, const Vector2<
   const Vector3<T> X = backproject<T>(K_inv, uv, depth, J_X_depth);
   const Vector3<T> Y = transform_point<T>(pose, X, J_Y_pose, J_Y_X);
   const Vector3<T> P = K * Y;
-  const bool clamped = !(P(2) > min_depth);
+  const bool clamped = P(2) < min_depth;  // NaN is not clamped: it propagates
   const T z = clamped ? min_depth : P(2);
   const Vector3<T> out(P(0) / z, P(1) / z, z);
   if (J_out_depth || J_out_pose) {

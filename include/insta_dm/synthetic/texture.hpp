@@ -55,6 +55,27 @@ inline double value_noise(const Vec3& p, std::uint64_t seed) {
   return y0 + (y1 - y0) * tz;
 }
 
+/// Three independent value noises in [0, 1] from one lattice hash (21 bits each), for colour tints.
+inline Vec3 value_noise3(const Vec3& p, std::uint64_t seed) {
+  const double fx = std::floor(p.x()), fy = std::floor(p.y()), fz = std::floor(p.z());
+  const std::int64_t ix = static_cast<std::int64_t>(fx), iy = static_cast<std::int64_t>(fy), iz = static_cast<std::int64_t>(fz);
+  const double w[3] = {fade(p.x() - fx), fade(p.y() - fy), fade(p.z() - fz)};
+  Vec3 acc = Vec3::Zero();
+  for (int c = 0; c < 8; ++c) {
+    const int dx = c & 1, dy = (c >> 1) & 1, dz = (c >> 2) & 1;
+    std::uint64_t h = seed;
+    h ^= static_cast<std::uint64_t>(ix + dx) * 0x9e3779b97f4a7c15ULL;
+    h ^= static_cast<std::uint64_t>(iy + dy) * 0xc2b2ae3d27d4eb4fULL;
+    h ^= static_cast<std::uint64_t>(iz + dz) * 0x165667b19e3779f9ULL;
+    h = mix64(h);
+    const double weight = (dx ? w[0] : 1 - w[0]) * (dy ? w[1] : 1 - w[1]) * (dz ? w[2] : 1 - w[2]);
+    const double k = 0x1.0p-21;
+    acc += weight * Vec3(static_cast<double>(h & 0x1fffff) * k, static_cast<double>((h >> 21) & 0x1fffff) * k,
+                         static_cast<double>((h >> 42) & 0x1fffff) * k);
+  }
+  return acc;
+}
+
 /// Fractal sum of `octaves` value noises at frequencies 1, 2, 4, ... with amplitudes 1, 1/2, ...,
 /// normalised to [0, 1] (mean 0.5).
 inline double fbm(const Vec3& p, int octaves, std::uint64_t seed) {
@@ -109,39 +130,41 @@ namespace detail {
 inline Vec3 clamp01(const Vec3& c) { return c.cwiseMax(0.02).cwiseMin(0.98); }
 
 inline Vec3 tint(const Vec3& p, std::uint64_t seed, double amount) {
-  return Vec3(1.0 + amount * (value_noise(p, hash_combine(seed, 101)) - 0.5),
-              1.0 + amount * (value_noise(p, hash_combine(seed, 102)) - 0.5),
-              1.0 + amount * (value_noise(p, hash_combine(seed, 103)) - 0.5));
+  return Vec3::Ones() + amount * (value_noise3(p, hash_combine(seed, 101)) - Vec3::Constant(0.5));
 }
 
 inline Vec3 shade_ground(const Material& m, const Vec3& p) {
-  // Asphalt: noise stretched 5x along the road; sidewalk: larger slabs; soft kerb; solid lines.
+  // Seen at grazing angles, the ground compresses strongly in the image (along z most, and along x
+  // at the sides of the road), so its texture is smooth: asphalt noise stretched along the road,
+  // wide lane lines with a cosine profile, a soft kerb, a sidewalk of lighter, coarser noise.
   const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
   const double n = fbm(q, 3, m.seed);
   const double ax = std::abs(p.x());
-  const double side = smoothstep(m.road_half_width - 0.2, m.road_half_width + 0.2, ax);
-  const Vec3 asphalt = m.base * (0.65 + 0.7 * n);
-  const double slabs = soft_pulse(p.z(), 3.0, 0.85, 0.06) * soft_pulse(p.x(), 1.5, 0.85, 0.1);
-  const Vec3 sidewalk = Vec3(0.62, 0.58, 0.52).cwiseProduct(Vec3::Constant(0.7 + 0.25 * slabs + 0.35 * n));
+  const double side = smoothstep(m.road_half_width - 0.3, m.road_half_width + 0.3, ax);
+  const Vec3 asphalt = m.base * (0.6 + 0.8 * n);
+  const Vec3 sidewalk = Vec3(0.62, 0.58, 0.52) * (0.65 + 0.5 * fbm(q * 0.5, 2, hash_combine(m.seed, 9)));
   Vec3 c = asphalt * (1.0 - side) + sidewalk * side;
-  double mark = bump(ax - (m.road_half_width - 0.35), 0.2);  // edge lines
+  double mark = bump(ax - (m.road_half_width - 0.45), 0.3);  // edge lines
   for (int k = 1; (k - 0.5) * m.lane_width < m.road_half_width - 1.0; ++k)  // lines between lanes
-    mark = std::max(mark, bump(ax - (k - 0.5) * m.lane_width, 0.2));
-  c += mark * (1.0 - side) * (m.accent * (0.85 + 0.3 * n) - c);
-  return clamp01(c.cwiseProduct(tint(q * 0.25, m.seed, 0.25)));
+    mark = std::max(mark, bump(ax - (k - 0.5) * m.lane_width, 0.3));
+  c += 0.6 * mark * (1.0 - side) * (m.accent * (0.85 + 0.3 * n) - c);
+  return clamp01(c.cwiseProduct(tint(q * 0.25, m.seed, 0.12)));
 }
 
 inline Vec3 shade_facade(const Material& m, const Vec3& p, int axis) {
-  // Tangent coordinates: along the facade (z for walls facing the road, x for walls facing the
-  // street axis) and the height y.
-  const double h = axis == 0 ? p.z() : p.x();
+  // Walls facing the road (normal along x) are seen at grazing angles: ribbon windows (storeys,
+  // varying with height y only) and pilasters far apart along z. Walls facing along the street
+  // (normal along z) are seen head-on and also get window columns.
   const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
   const double n = fbm(q, 3, m.seed);
-  const double win = soft_pulse(h, m.period_h, 0.5, 0.1) * soft_pulse(p.y(), m.period_v, 0.45, 0.1);
+  double win = soft_pulse(p.y(), m.period_v, 0.45, 0.1);
+  if (axis == 0)
+    win *= 1.0 - 0.7 * soft_pulse(p.z(), 3.0 * m.period_h, 0.2, 0.15);
+  else
+    win *= soft_pulse(p.x(), m.period_h, 0.55, 0.22);
   const Vec3 wall = m.base * (0.7 + 0.6 * n);
-  const double glint = value_noise(q * 0.5, hash_combine(m.seed, 7));
-  const Vec3 glass = m.accent * (0.7 + 0.8 * glint);
-  Vec3 c = wall + win * (glass - wall);
+  const Vec3 glass = m.accent * (0.6 + 0.8 * fbm(q * 0.5, 2, hash_combine(m.seed, 7)));
+  const Vec3 c = wall + win * (glass - wall);
   return clamp01(c.cwiseProduct(tint(q * 0.3, m.seed, 0.2)));
 }
 

@@ -1,0 +1,253 @@
+// insta_dm/ssim.hpp: the structural similarity map (Wang et al. 2004) of two image batches, as the
+// photometric term of L_r (paper eq. 21) uses it, with its analytic backward.
+//
+// Per channel and pixel, over the 3x3 window of the reflection-padded images (torch's
+// ReflectionPad2d(1): row -1 reads row 1, row H reads row H-2; likewise for columns), with box
+// means (every window tap weighs 1/9):
+//     mu_x = box(x),  mu_y = box(y)
+//     s_xx = box(x^2) - mu_x^2,  s_yy = box(y^2) - mu_y^2,  s_xy = box(x y) - mu_x mu_y
+//     SSIM = n1 n2 / (d1 d2),   n1 = 2 mu_x mu_y + C1,       n2 = 2 s_xy + C2,
+//                               d1 = mu_x^2 + mu_y^2 + C1,   d2 = s_xx + s_yy + C2
+// with C1 = 0.01^2, C2 = 0.03^2 (the reference's SSIM, DESIGN.md). The map has the shape of the
+// images, (B, C, H, W); SSIM(x, x) = 1 and SSIM is symmetric in x and y. d1 >= C1 > 0 and
+// d2 >= C2 > 0 (up to rounding of the variances), so the map and its gradient are smooth
+// everywhere.
+//
+// Backward. With g = dL/dSSIM at a pixel, the gradient with respect to that pixel's five box means
+// (m_x = mu_x, m_y = mu_y, m_xx = box(x^2), m_yy, m_xy) is, with D = d1 d2,
+//     a1 = g n2 / D, a2 = g n1 / D, b1 = -g SSIM / d1, b2 = -g SSIM / d2   (dL/dn1, dn2, dd1, dd2)
+//     G_mx = 2 mu_y (a1 - a2) + 2 mu_x (b1 - b2),   G_my = 2 mu_x (a1 - a2) + 2 mu_y (b1 - b2)
+//     G_mxx = G_myy = b2,   G_mxy = 2 a2.
+// A box mean is linear in its input map, so the gradient of an input map is the adjoint box filter
+// of the G maps: each pixel collects the G of every window that reads it, reflected taps included
+// (separable: a 3-tap adjoint along columns, then along rows). Then
+//     dL/dx = A[G_mx] + 2 x A[G_mxx] + y A[G_mxy],   dL/dy = A[G_my] + 2 y A[G_myy] + x A[G_mxy].
+//
+// Cost: the forward is one pass (a 3-row vertical sum into a row buffer, then a 3-tap horizontal
+// sum); the backward is two passes through four gradient maps kept in the workspace. Every pixel
+// is computed by the same sequence of operations whatever the thread count, so results are
+// bitwise independent of it.
+#pragma once
+
+#include <algorithm>
+#include <array>
+#include <string>
+#include <type_traits>
+#include <vector>
+
+#include "detail/check.hpp"
+#include "parallel.hpp"
+#include "tensor.hpp"
+
+namespace insta_dm {
+
+/// The stabilising constants of SSIM (for images in a unit range; the reference uses these with
+/// images normalised to [-1, 1]).
+struct SsimConstants {
+  double c1 = 0.01 * 0.01;  ///< C1
+  double c2 = 0.03 * 0.03;  ///< C2
+};
+
+/// Reusable scratch memory of ssim and ssim_backward; keep one per thread of the caller and reuse
+/// it so that no call allocates once the largest batch has been seen.
+template <class T>
+struct SsimWorkspace {
+  std::vector<T> rows;   // per OpenMP thread: 10 row buffers of W values
+  std::vector<T> grads;  // backward: the four G maps, 4 x (B, C, H, W)
+};
+
+namespace detail {
+
+/// Reflection of an index into [0, n-1] for a pad of 1 (n >= 2): -1 -> 1, n -> n-2.
+inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * (n - 1) - i : i); }
+
+/// The calling thread's index in the current parallel team (0 outside one or without OpenMP).
+inline int thread_index() {
+#if INSTA_DM_HAS_OPENMP
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
+
+/// Validates a pair of SSIM operands; returns {B, C, H, W}.
+template <class T>
+std::array<Index, 4> check_ssim_pair(const char* fn, const char* name_x, const TensorView<const T, 4>& x,
+                                     const char* name_y, const TensorView<const T, 4>& y) {
+  check_shape(fn, name_x, x, {kAny, kAny, kAny, kAny});
+  const Index B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
+  if (B < 1 || C < 1)
+    fail(fn, std::string("argument '") + name_x + "' must be non-empty (B, C >= 1), got shape " +
+                 shape_string(x.shape()));
+  if (H < 2 || W < 2)
+    fail(fn, std::string("argument '") + name_x +
+                 "' must be at least 2 x 2 pixels (3x3 window with reflection padding), got shape " +
+                 shape_string(x.shape()));
+  check_shape(fn, name_y, y, {B, C, H, W});
+  return {B, C, H, W};
+}
+
+/// The five box means of row `row` of plane (b, c): m[k * W + i] for k = mu_x, mu_y, box(x^2),
+/// box(y^2), box(x y). v is a scratch row buffer of 5 W values.
+template <class T>
+void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const T, 4>& Y, Index b, Index c,
+                        Index row, Index H, Index W, T* v, T* m) {
+  const Index r0 = reflect_index(row - 1, H), r2 = reflect_index(row + 1, H);
+  const T* x0 = &X(b, c, r0, 0);
+  const T* x1 = &X(b, c, row, 0);
+  const T* x2 = &X(b, c, r2, 0);
+  const T* y0 = &Y(b, c, r0, 0);
+  const T* y1 = &Y(b, c, row, 0);
+  const T* y2 = &Y(b, c, r2, 0);
+  const Index sx = X.stride(3), sy = Y.stride(3);
+  T* vx = v;
+  T* vy = v + W;
+  T* vxx = v + 2 * W;
+  T* vyy = v + 3 * W;
+  T* vxy = v + 4 * W;
+  for (Index i = 0; i < W; ++i) {
+    const T a0 = x0[i * sx], a1 = x1[i * sx], a2 = x2[i * sx];
+    const T c0 = y0[i * sy], c1 = y1[i * sy], c2 = y2[i * sy];
+    vx[i] = a0 + a1 + a2;
+    vy[i] = c0 + c1 + c2;
+    vxx[i] = a0 * a0 + a1 * a1 + a2 * a2;
+    vyy[i] = c0 * c0 + c1 * c1 + c2 * c2;
+    vxy[i] = a0 * c0 + a1 * c1 + a2 * c2;
+  }
+  const T ninth = T(1) / T(9);
+  for (int k = 0; k < 5; ++k) {
+    const T* vk = v + k * W;
+    T* mk = m + k * W;
+    mk[0] = (vk[1] + vk[0] + vk[1]) * ninth;
+    for (Index i = 1; i + 1 < W; ++i) mk[i] = (vk[i - 1] + vk[i] + vk[i + 1]) * ninth;
+    mk[W - 1] = (vk[W - 2] + vk[W - 1] + vk[W - 2]) * ninth;
+  }
+}
+
+/// The four terms of SSIM at one pixel from its box means.
+template <class T>
+struct SsimTerms {
+  T n1, n2, d1, d2;
+  SsimTerms(T mx, T my, T mxx, T myy, T mxy, T c1, T c2) {
+    n1 = T(2) * mx * my + c1;
+    n2 = T(2) * (mxy - mx * my) + c2;
+    d1 = mx * mx + my * my + c1;
+    d2 = (mxx - mx * mx) + (myy - my * my) + c2;
+  }
+  T value() const { return (n1 * n2) / (d1 * d2); }
+};
+
+/// Adjoint of the reflected 3-tap sum along one axis: out[i] = sum of the in[j] whose window reads
+/// tap i. `at(j)` reads input j in [0, n-1].
+template <class T, class F>
+T adjoint_tap3(F&& at, Index i, Index n) {
+  T s = at(i);
+  if (i > 0) s += at(i - 1);
+  if (i + 1 < n) s += at(i + 1);
+  if (i == 1) s += at(0);
+  if (i == n - 2) s += at(n - 1);
+  return s;
+}
+
+}  // namespace detail
+
+/// The SSIM map of x and y (B, C, H, W), H, W >= 2, into out (B, C, H, W). See the file comment.
+template <class T>
+void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, const TensorView<T, 4>& out,
+          SsimWorkspace<T>& ws, const SsimConstants& constants = {}) {
+  static_assert(std::is_floating_point<T>::value, "ssim: T must be float or double");
+  constexpr const char* fn = "ssim";
+  const auto dims = detail::check_ssim_pair(fn, "x", x, "y", y);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
+  detail::check_shape(fn, "out", out, {B, C, H, W});
+  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
+  const int threads = max_threads();
+  ws.rows.resize(static_cast<std::size_t>(threads) * static_cast<std::size_t>(10 * W));
+  const Index rows = B * C * H;
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < rows; ++r) {
+    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
+    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * static_cast<std::size_t>(10 * W);
+    T* m = v + 5 * W;
+    detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
+    for (Index i = 0; i < W; ++i) {
+      const detail::SsimTerms<T> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+      out(b, c, row, i) = t.value();
+    }
+  }
+}
+
+/// The backward of ssim: from grad_out = dL/dSSIM (B, C, H, W) to grad_x and grad_y (each filled,
+/// overwritten, only when given). Recomputes the box means from x and y.
+template <class T>
+void ssim_backward(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y,
+                   const TensorView<const T, 4>& grad_out, const TensorView<T, 4>& grad_x,
+                   const TensorView<T, 4>& grad_y, SsimWorkspace<T>& ws, const SsimConstants& constants = {}) {
+  static_assert(std::is_floating_point<T>::value, "ssim_backward: T must be float or double");
+  constexpr const char* fn = "ssim_backward";
+  const auto dims = detail::check_ssim_pair(fn, "x", x, "y", y);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
+  detail::check_shape(fn, "grad_out", grad_out, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_x", grad_x, {B, C, H, W});
+  detail::check_optional_shape(fn, "grad_y", grad_y, {B, C, H, W});
+  if (!grad_x.defined() && !grad_y.defined()) return;
+  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
+  const int threads = max_threads();
+  const std::size_t row_len = static_cast<std::size_t>(10 * W);
+  ws.rows.resize(static_cast<std::size_t>(threads) * row_len);
+  const Index plane = H * W, n = B * C * plane;
+  ws.grads.resize(static_cast<std::size_t>(4 * n));
+  T* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
+  const Index rows = B * C * H;
+  const T ninth = T(1) / T(9);
+
+  // 1. dL/d(box means) per pixel, with the 1/9 of the mean folded in.
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < rows; ++r) {
+    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
+    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
+    T* m = v + 5 * W;
+    detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
+    const Index base = r * W;
+    for (Index i = 0; i < W; ++i) {
+      const T mx = m[i], my = m[W + i];
+      const detail::SsimTerms<T> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+      const T g = grad_out(b, c, row, i) * ninth;
+      const T D = t.d1 * t.d2;
+      const T s = (t.n1 * t.n2) / D;
+      const T a1 = g * t.n2 / D, a2 = g * t.n1 / D, b1 = -g * s / t.d1, b2 = -g * s / t.d2;
+      G[base + i] = T(2) * my * (a1 - a2) + T(2) * mx * (b1 - b2);
+      G[n + base + i] = T(2) * mx * (a1 - a2) + T(2) * my * (b1 - b2);
+      G[2 * n + base + i] = b2;
+      G[3 * n + base + i] = T(2) * a2;
+    }
+  }
+
+  // 2. The adjoint box filter of the G maps (columns, then rows), combined with x and y.
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < rows; ++r) {
+    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
+    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
+    const Index pbase = (r - row) * W;  // start of plane (b, c)
+    for (int k = 0; k < 4; ++k) {
+      const T* Gk = G + k * n + pbase;
+      T* vk = v + k * W;
+      for (Index i = 0; i < W; ++i)
+        vk[i] = detail::adjoint_tap3<T>([&](Index j) { return Gk[j * W + i]; }, row, H);
+    }
+    T* a = v + 5 * W;
+    for (int k = 0; k < 4; ++k) {
+      const T* vk = v + k * W;
+      T* ak = a + k * W;
+      for (Index i = 0; i < W; ++i) ak[i] = detail::adjoint_tap3<T>([&](Index j) { return vk[j]; }, i, W);
+    }
+    for (Index i = 0; i < W; ++i) {
+      const T xv = x(b, c, row, i), yv = y(b, c, row, i);
+      const T A_mx = a[i], A_my = a[W + i], A_v = a[2 * W + i], A_xy = a[3 * W + i];
+      if (grad_x.defined()) grad_x(b, c, row, i) = A_mx + T(2) * xv * A_v + yv * A_xy;
+      if (grad_y.defined()) grad_y(b, c, row, i) = A_my + T(2) * yv * A_v + xv * A_xy;
+    }
+  }
+}
+
+}  // namespace insta_dm
