@@ -118,13 +118,12 @@ ForwardWarpFrame<T> forward_warp_frame(const ForwardWarpInputs<T>& in, Index b, 
 template <class T>
 bool splat_target(const Reprojection<T>& r, Index H, Index W, T min_depth, SplatRounding rounding, Index& xt,
                   Index& yt) {
-  using std::floor;
   using std::isfinite;
   if (r.clamped || !(r.z > min_depth) || !isfinite(r.u) || !isfinite(r.v)) return false;
   if (rounding == SplatRounding::nearest) {
     if (!(r.u >= T(-0.5) && r.u < T(W) - T(0.5) && r.v >= T(-0.5) && r.v < T(H) - T(0.5))) return false;
-    xt = static_cast<Index>(floor(r.u + T(0.5)));
-    yt = static_cast<Index>(floor(r.v + T(0.5)));
+    xt = static_cast<Index>(r.u + T(0.5));  // r.u + 1/2 >= 0: truncation is floor
+    yt = static_cast<Index>(r.v + T(0.5));
   } else {  // truncation toward zero, as `.long()`: (-1, 0) lands in column 0
     if (!(r.u > T(-1) && r.u < T(W) && r.v > T(-1) && r.v < T(H))) return false;
     xt = static_cast<Index>(r.u);
@@ -224,13 +223,17 @@ void forward_warp(const ForwardWarpInputs<T>& in, const ForwardWarpOutputs<T>& o
   for (Index b = 0; b < B; ++b) {
     for (Index yu = 0; yu < Hu; ++yu) {
       const auto& f = frames[static_cast<std::size_t>(b)];
-      for (Index xu = 0; xu < Wu; ++xu) {
-        const T d = in.depth(b, 0, yu / alpha, xu / alpha);
-        const auto r = detail::reproject_pixel(f.proj, T(xu), T(yu), d, min_depth);
-        Index xt, yt;
-        if (!detail::splat_target(r, H, W, min_depth, opt.splat_rounding, xt, yt)) continue;
-        const auto index = static_cast<std::uint32_t>(yu * Wu + xu);
-        detail::atomic_max(zbuf[b * HW + yt * W + xt], detail::zbuffer_key(float(T(1) / r.z), index));
+      const T* depth_row = &in.depth(b, 0, yu / alpha, 0);
+      const Index depth_stride = in.depth.stride(3);
+      for (Index xs = 0; xs < W; ++xs) {
+        const T d = depth_row[xs * depth_stride];
+        for (Index xu = xs * alpha; xu < (xs + 1) * alpha; ++xu) {
+          const auto r = detail::reproject_pixel(f.proj, T(xu), T(yu), d, min_depth);
+          Index xt, yt;
+          if (!detail::splat_target(r, H, W, min_depth, opt.splat_rounding, xt, yt)) continue;
+          const auto index = static_cast<std::uint32_t>(yu * Wu + xu);
+          detail::atomic_max(zbuf[b * HW + yt * W + xt], detail::zbuffer_key(float(T(1) / r.z), index));
+        }
       }
     }
   }

@@ -95,7 +95,7 @@ struct InstanceReconstructionGradInputs {
 };
 
 struct InstanceReconstructionWorkspace {
-  std::vector<double> row_sums;  // (B, H, 1 + N, 12) pose sums per target row
+  std::vector<double> row_sums;  // (B, 1 + N, 12) pose sums per image: ego, then each instance
 };
 
 /// dd(a, b) = |a - b| / (a + b) of eq. 17-18 and its partial derivatives; 1 (no gradient) where
@@ -202,8 +202,11 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
   e.valid = bg.mask;
   e.incons = T(0);
   if (bg.mask != T(0)) {
-    const auto sd = bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_depth.stride(2), in.source_depth.stride(3),
-                                     opt.padding);
+    const bool same = in.source_depth.stride(2) == in.source_image.stride(2) &&
+                      in.source_depth.stride(3) == in.source_image.stride(3);
+    const auto sd = same ? bg.s
+                         : bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_depth.stride(2), in.source_depth.stride(3),
+                                            opt.padding);
     bg.a = sd.sample(&in.source_depth(b, 0, 0, 0));
     bg.b = bg.r.z;
     bg.dd = depth_inconsistency(bg.a, bg.b, &bg.dd_da, &bg.dd_db);
@@ -222,8 +225,11 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
     s.mask = round_mask_value(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
     e.valid += s.mask;
     if (s.mask != T(0)) {
-      const auto sd = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2), in.warped_depth.stride(3),
-                                       opt.padding);
+      const bool same = in.warped_depth.stride(2) == in.warped_masks.stride(2) &&
+                        in.warped_depth.stride(3) == in.warped_masks.stride(3);
+      const auto sd = same ? s.s
+                           : bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2), in.warped_depth.stride(3),
+                                              opt.padding);
       s.a = sd.sample(&in.warped_depth(b, 0, 0, 0));
       s.b = s.r.z;
       s.dd = depth_inconsistency(s.a, s.b, &s.dd_da, &s.dd_db);
@@ -359,77 +365,28 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
     return g;
   };
 
-  // 1. Scatters into the sampled maps, one (b, plane) per iteration: race-free and deterministic.
-  //    Planes: source_image channels, source_depth, warped_image channels, warped_depth.
-  const Index planes_per_image = 2 * C + 2;
-  const bool any_scatter = grad_in.source_image.defined() || grad_in.source_depth.defined() ||
-                           grad_in.warped_image.defined() || grad_in.warped_depth.defined();
-  if (any_scatter) {
-    INSTA_DM_OMP(parallel for schedule(dynamic, 1))
-    for (Index i = 0; i < B * planes_per_image; ++i) {
-      const Index b = i / planes_per_image, p = i % planes_per_image;
-      const int kind = p < C ? 0 : (p == C ? 1 : (p < 2 * C + 1 ? 2 : 3));  // I_s, D_s, I^fw, D^fw
-      const Index c = kind == 0 ? p : (kind == 2 ? p - C - 1 : 0);
-      const TensorView<T, 4>& dst = kind == 0   ? grad_in.source_image
-                                    : kind == 1 ? grad_in.source_depth
-                                    : kind == 2 ? grad_in.warped_image
-                                                : grad_in.warped_depth;
-      if (!dst.defined()) continue;
-      for (Index y = 0; y < H; ++y)
-        for (Index x = 0; x < W; ++x) dst(b, c, y, x) = T(0);
-      if ((kind == 0 || kind == 2) && !g_rec.defined()) continue;
-      if ((kind == 1 || kind == 3) && !grad_out.inconsistency.defined() && !grad_out.weight.defined()) continue;
-      T* plane = &dst(b, c, 0, 0);
-      detail::PixelEvaluation<T> e;
-      for (Index y = 0; y < H; ++y) {
-        for (Index x = 0; x < W; ++x) {
-          detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
-          if (kind == 0) {
-            if (e.bg.mask != T(0)) {
-              const auto s = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
-              s.scatter(plane, e.bg.mask * g_rec(b, c, y, x));
-            }
-          } else if (kind == 1) {
-            if (e.bg.mask != T(0)) {
-              const T g = grad_incons(b, y, x, e) * e.bg.mask * e.bg.dd_da;
-              const auto s = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
-              s.scatter(plane, g);
-            }
-          } else if (kind == 2) {
-            const T g = g_rec(b, c, y, x);
-            for (Index k = 0; k < N; ++k) {
-              const auto& s = e.inst[static_cast<std::size_t>(k)];
-              if (!s.active) continue;
-              // d/dI^fw of sum_i w_i M_i I_i: w_i M_i at tap i (the mask shares the image's strides)
-              const auto st = bilinear_stencil(s.r.u, s.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
-              const T* mask = &in.warped_masks(b, k, 0, 0);
-              for (int t = 0; t < 4; ++t) plane[st.offset[t]] += st.weight[t] * mask[s.s.offset[t]] * g;
-            }
-          } else {
-            const T gi = grad_incons(b, y, x, e);
-            for (Index k = 0; k < N; ++k) {
-              const auto& s = e.inst[static_cast<std::size_t>(k)];
-              if (!s.active || s.mask == T(0)) continue;
-              const auto st = bilinear_stencil(s.r.u, s.r.v, H, W, dst.stride(2), dst.stride(3), opt.padding);
-              st.scatter(plane, gi * s.mask * s.dd_da);
-            }
-          }
-        }
-      }
-    }
-  }
-
-  // 2. Target depth and poses, through the coordinates and the computed depths.
+  // One pass over the target pixels, one image per thread: the scatters into the sampled maps of
+  // image b stay within that image, so they are race-free, and every sum runs in pixel order
+  // whatever the thread count (bitwise deterministic). The price: no parallelism below B images.
+  const TensorView<T, 4>* scatter_dst[4] = {&grad_in.source_image, &grad_in.source_depth, &grad_in.warped_image,
+                                            &grad_in.warped_depth};
   const bool want_ego = grad_in.ego_pose.defined(), want_obj = grad_in.object_pose.defined();
   const bool want_pose = want_ego || want_obj;
-  if (!grad_in.target_depth.defined() && !want_pose) return;
   const Index slots = 1 + N;
-  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * slots * 12), 0.0);
-  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  ws.row_sums.assign(static_cast<std::size_t>(B * slots * 12), 0.0);
+  const auto same_layout = [](const auto& a, const auto& b) {
+    return a.stride(2) == b.stride(2) && a.stride(3) == b.stride(3);
+  };
+  INSTA_DM_OMP(parallel for schedule(dynamic, 1))
   for (Index b = 0; b < B; ++b) {
+    for (const TensorView<T, 4>* dst : scatter_dst)
+      if (dst->defined())
+        for (Index c = 0; c < dst->size(1); ++c)
+          for (Index y = 0; y < H; ++y)
+            for (Index x = 0; x < W; ++x) (*dst)(b, c, y, x) = T(0);
+    double* sums = &ws.row_sums[static_cast<std::size_t>(b * slots * 12)];
+    detail::PixelEvaluation<T> e;
     for (Index y = 0; y < H; ++y) {
-      detail::PixelEvaluation<T> e;
-      double* sums = want_pose ? &ws.row_sums[static_cast<std::size_t>((b * H + y) * slots * 12)] : nullptr;
       for (Index x = 0; x < W; ++x) {
         detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
         const T d = in.target_depth(b, 0, y, x);
@@ -440,51 +397,87 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
           T gP[3] = {gu / r.z, gv / r.z, T(0)};
           if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
           g_d += gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
-          if (sums && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
+          if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
             const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
             detail::accumulate_pose_sums(sums + slot * 12, g, double(d), double(x), double(y));
           }
         };
-        // background
+        // background: I^iw,0 = M^0 I_s(p_s), dd(D_s(p_s), Z)
         if (e.bg.mask != T(0)) {
+          const auto& st = e.bg.s;  // built with source_image's strides
           T gu = T(0), gv = T(0);
-          if (g_rec.defined())
+          if (g_rec.defined()) {
+            const auto sg = grad_in.source_image.defined() && !same_layout(grad_in.source_image, in.source_image)
+                                ? bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, grad_in.source_image.stride(2),
+                                                   grad_in.source_image.stride(3), opt.padding)
+                                : st;
             for (Index c = 0; c < C; ++c) {
               const T g = e.bg.mask * g_rec(b, c, y, x);
               const T* plane = &in.source_image(b, c, 0, 0);
-              gu += g * e.bg.s.sample_dx(plane);
-              gv += g * e.bg.s.sample_dy(plane);
+              gu += g * st.sample_dx(plane);
+              gv += g * st.sample_dy(plane);
+              if (grad_in.source_image.defined()) sg.scatter(&grad_in.source_image(b, c, 0, 0), g);
             }
+          }
           const T ga = gi * e.bg.mask * e.bg.dd_da, gz = gi * e.bg.mask * e.bg.dd_db;
           if (ga != T(0)) {
-            const auto sd = bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, in.source_depth.stride(2),
-                                             in.source_depth.stride(3), opt.padding);
+            const auto sd = same_layout(in.source_depth, in.source_image)
+                                ? st
+                                : bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, in.source_depth.stride(2),
+                                                   in.source_depth.stride(3), opt.padding);
             gu += ga * sd.sample_dx(&in.source_depth(b, 0, 0, 0));
             gv += ga * sd.sample_dy(&in.source_depth(b, 0, 0, 0));
+            if (grad_in.source_depth.defined()) {
+              const auto sg = same_layout(grad_in.source_depth, in.source_depth)
+                                  ? sd
+                                  : bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, grad_in.source_depth.stride(2),
+                                                     grad_in.source_depth.stride(3), opt.padding);
+              sg.scatter(&grad_in.source_depth(b, 0, 0, 0), ga);
+            }
           }
           chain(e.bg.r, gu, gv, gz, 0);
         }
-        // instances
+        // instances: sum_i w_i M_i I^fw_i, dd(D^fw(p_s), Z)
         for (Index k = 0; k < N; ++k) {
           const auto& s = e.inst[static_cast<std::size_t>(k)];
           if (!s.active) continue;
+          const T* mask = &in.warped_masks(b, k, 0, 0);
           T gu = T(0), gv = T(0);
-          if (g_rec.defined())
+          if (g_rec.defined()) {
+            const auto sg = grad_in.warped_image.defined() && !same_layout(grad_in.warped_image, in.warped_image)
+                                ? bilinear_stencil(s.r.u, s.r.v, H, W, grad_in.warped_image.stride(2),
+                                                   grad_in.warped_image.stride(3), opt.padding)
+                                : s.s;
             for (Index c = 0; c < C; ++c) {
+              const T g = g_rec(b, c, y, x);
               T du, dv;
-              detail::masked_sample(s.s, &in.warped_masks(b, k, 0, 0), &in.warped_image(b, c, 0, 0), &du, &dv);
-              gu += g_rec(b, c, y, x) * du;
-              gv += g_rec(b, c, y, x) * dv;
+              detail::masked_sample(s.s, mask, &in.warped_image(b, c, 0, 0), &du, &dv);
+              gu += g * du;
+              gv += g * dv;
+              if (grad_in.warped_image.defined()) {
+                T* plane = &grad_in.warped_image(b, c, 0, 0);
+                for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.s.offset[t]] * g;
+              }
             }
+          }
           T gz = T(0);
           if (s.mask != T(0)) {
             const T ga = gi * s.mask * s.dd_da;
             gz = gi * s.mask * s.dd_db;
             if (ga != T(0)) {
-              const auto sd = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2),
-                                               in.warped_depth.stride(3), opt.padding);
+              const auto sd = same_layout(in.warped_depth, in.warped_masks)
+                                  ? s.s
+                                  : bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2),
+                                                     in.warped_depth.stride(3), opt.padding);
               gu += ga * sd.sample_dx(&in.warped_depth(b, 0, 0, 0));
               gv += ga * sd.sample_dy(&in.warped_depth(b, 0, 0, 0));
+              if (grad_in.warped_depth.defined()) {
+                const auto sg = same_layout(grad_in.warped_depth, in.warped_depth)
+                                    ? sd
+                                    : bilinear_stencil(s.r.u, s.r.v, H, W, grad_in.warped_depth.stride(2),
+                                                       grad_in.warped_depth.stride(3), opt.padding);
+                sg.scatter(&grad_in.warped_depth(b, 0, 0, 0), ga);
+              }
             }
           }
           chain(s.r, gu, gv, gz, 1 + k);
@@ -495,17 +488,13 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
   }
   if (!want_pose) return;
   for (Index b = 0; b < B; ++b) {
-    std::vector<double> sum(static_cast<std::size_t>(slots * 12), 0.0);
-    for (Index y = 0; y < H; ++y) {
-      const double* src = &ws.row_sums[static_cast<std::size_t>((b * H + y) * slots * 12)];
-      for (Index j = 0; j < slots * 12; ++j) sum[static_cast<std::size_t>(j)] += src[j];
-    }
+    const double* sum = &ws.row_sums[static_cast<std::size_t>(b * slots * 12)];
     const Matrix3<T>& K = frames.K[static_cast<std::size_t>(b)];
     Vector6<double> g_ego =
-        detail::pose_gradient_from_sums<T>(K, K, frames.ego_pose[static_cast<std::size_t>(b)].template tail<3>(), sum.data());
+        detail::pose_gradient_from_sums<T>(K, K, frames.ego_pose[static_cast<std::size_t>(b)].template tail<3>(), sum);
     for (Index k = 0; k < N; ++k) {
       const auto& fi = frames.inst[static_cast<std::size_t>(b * N + k)];
-      Vector6<double> g = detail::pose_gradient_from_sums<T>(K, K, fi.pose.template tail<3>(), &sum[static_cast<std::size_t>((1 + k) * 12)]);
+      Vector6<double> g = detail::pose_gradient_from_sums<T>(K, K, fi.pose.template tail<3>(), sum + (1 + k) * 12);
       if (opt.object_motion == ObjectMotion::translation_only) {
         g_ego.template tail<3>() += g.template tail<3>();
         g.template tail<3>().setZero();

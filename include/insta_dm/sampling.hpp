@@ -55,7 +55,6 @@ struct BilinearStencil {
 template <class T>
 BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index stride_y, Index stride_x,
                                     Padding padding) {
-  using std::floor;
   using std::isfinite;
   BilinearStencil<T> s;
   if (!(isfinite(x) && isfinite(y))) return s;
@@ -69,8 +68,29 @@ BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index s
   } else if (!(x > T(-1) && x < T(width) && y > T(-1) && y < T(height))) {
     return s;  // no tap inside: all zero (also keeps huge coordinates away from integer casts)
   }
-  const Index x0 = static_cast<Index>(floor(x)), y0 = static_cast<Index>(floor(y));
+  // x, y > -1 here, so floor(x) = trunc(x + 1) - 1 (cheaper than floor without SSE4.1)
+  const Index x0 = static_cast<Index>(x + T(1)) - 1, y0 = static_cast<Index>(y + T(1)) - 1;
   const T wx = x - T(x0), wy = y - T(y0);
+  if (x0 >= 0 && x0 + 1 < width && y0 >= 0 && y0 + 1 < height) {  // all four taps inside
+    const Index o = y0 * stride_y + x0 * stride_x;
+    s.offset[0] = o;
+    s.offset[1] = o + stride_x;
+    s.offset[2] = o + stride_y;
+    s.offset[3] = o + stride_y + stride_x;
+    s.weight[0] = (T(1) - wx) * (T(1) - wy);
+    s.weight[1] = wx * (T(1) - wy);
+    s.weight[2] = (T(1) - wx) * wy;
+    s.weight[3] = wx * wy;
+    s.dweight_dx[0] = -gx * (T(1) - wy);
+    s.dweight_dx[1] = gx * (T(1) - wy);
+    s.dweight_dx[2] = -gx * wy;
+    s.dweight_dx[3] = gx * wy;
+    s.dweight_dy[0] = -gy * (T(1) - wx);
+    s.dweight_dy[1] = -gy * wx;
+    s.dweight_dy[2] = gy * (T(1) - wx);
+    s.dweight_dy[3] = gy * wx;
+    return s;
+  }
   const Index xs[4] = {x0, x0 + 1, x0, x0 + 1};
   const Index ys[4] = {y0, y0, y0 + 1, y0 + 1};
   const T w[4] = {(T(1) - wx) * (T(1) - wy), wx * (T(1) - wy), (T(1) - wx) * wy, wx * wy};

@@ -14,6 +14,7 @@
 #include <stdexcept>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 namespace insta_dm {
@@ -76,10 +77,7 @@ class TensorView {
   template <class... I>
   T& operator()(I... i) const {
     static_assert(sizeof...(I) == N, "TensorView: wrong number of indices");
-    const Index idx[N] = {static_cast<Index>(i)...};
-    Index off = 0;
-    for (int d = 0; d < N; ++d) off += idx[d] * strides_[d];
-    return data_[off];
+    return data_[offset(std::make_index_sequence<N>{}, i...)];
   }
 
   /// The sub-view at index i of the first dimension (rank N-1).
@@ -94,6 +92,11 @@ class TensorView {
   }
 
  private:
+  template <std::size_t... D, class... I>
+  Index offset(std::index_sequence<D...>, I... i) const {
+    return ((static_cast<Index>(i) * strides_[D]) + ...);  // unrolled: one multiply-add per index
+  }
+
   T* data_ = nullptr;
   std::array<Index, N> shape_{};
   std::array<Index, N> strides_{};

@@ -56,6 +56,7 @@
 #include <stb_image_write.h>
 #endif
 
+#include "../camera.hpp"
 #include "../detail/check.hpp"
 #include "../tensor.hpp"
 #include "flo.hpp"
@@ -207,7 +208,7 @@ inline Eigen::Matrix3d read_intrinsics(const std::string& path) {
   Eigen::Matrix3d K;
   for (int i = 0; i < 9; ++i) K(i / 3, i % 3) = all[static_cast<std::size_t>(i)];
   try {
-    check_intrinsics(K, "read_intrinsics", "K");
+    insta_dm::check_intrinsics<double>(K, "read_intrinsics", "K");
   } catch (const std::invalid_argument& e) {
     detail::text_format_error(path, std::string("not a valid K: ") + e.what());
   }

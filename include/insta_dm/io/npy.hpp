@@ -93,7 +93,8 @@ struct NpyHeader {
   }
 };
 
-/// An owning array read from a .npy file: C-order data and its shape.
+/// An owning array read from a .npy file: C-order data and its shape (T is not bool: bool arrays
+/// are read as std::uint8_t 0/1).
 template <class T>
 struct NpyArray {
   std::vector<Index> shape;
@@ -289,9 +290,9 @@ class NpyHeaderParser {
 /// Parses the preamble and header of a .npy file held in `bytes` (at least the header part).
 inline NpyHeader parse_npy_preamble(const std::string& bytes, const std::string& path) {
   static const char magic[6] = {'\x93', 'N', 'U', 'M', 'P', 'Y'};
-  if (bytes.size() < 10 || std::memcmp(bytes.data(), magic, 6) != 0)
-    npy_format_error(path, bytes.size() < 6 ? "too short to be a .npy file (" + std::to_string(bytes.size()) + " bytes)"
-                                            : "bad magic (not a .npy file)");
+  if (bytes.size() >= 6 && std::memcmp(bytes.data(), magic, 6) != 0) npy_format_error(path, "bad magic (not a .npy file)");
+  if (bytes.size() < 10)
+    npy_format_error(path, "too short to be a .npy file (" + std::to_string(bytes.size()) + " bytes)");
   NpyHeader h;
   h.version_major = static_cast<unsigned char>(bytes[6]);
   h.version_minor = static_cast<unsigned char>(bytes[7]);
@@ -429,6 +430,7 @@ inline NpyHeader read_npy_header(const std::string& path) {
 /// Throws FormatError naming the file for any other dtype: use read_npy_converted to convert.
 template <class T>
 NpyArray<T> read_npy(const std::string& path) {
+  static_assert(!std::is_same<T, bool>::value, "read_npy: read bool arrays as std::uint8_t with read_npy_converted");
   std::string bytes;
   const NpyHeader h = detail::load_npy_bytes(path, bytes, "read_npy");
   const NpyDtype want = npy_dtype_of<T>();
@@ -445,6 +447,7 @@ NpyArray<T> read_npy(const std::string& path) {
 /// (numpy's astype: floats to integers truncate, bool gives 0/1).
 template <class T>
 NpyArray<T> read_npy_converted(const std::string& path) {
+  static_assert(!std::is_same<T, bool>::value, "read_npy_converted: read bool arrays as std::uint8_t");
   std::string bytes;
   const NpyHeader h = detail::load_npy_bytes(path, bytes, "read_npy_converted");
   NpyArray<T> a;

@@ -14,6 +14,7 @@
 // Flow from frame a to frame b (any two frames): the point X hit at pixel p of frame a is moved
 // with its surface (static, or by T_wo_k(b) T_wo_k(a)^-1 for object k), projected into camera b
 // at p'; flow(p) = p' - p. visibility(p) is Visibility::visible when p' lies in [0, W-1] x [0, H-1]
+// (up to 1e-6 px)
 // and the segment from camera b to the moved point crosses no surface (an exact shadow ray, not a
 // depth-map comparison), occluded when something is in front of it, out_of_view when p' is outside
 // the image or the point is behind camera b (its flow is then computed with Z clamped to
@@ -440,7 +441,10 @@ void render_flow(const Scene& scene, Index from, Index to, const FlowOutputs<T>&
     moves[static_cast<std::size_t>(obj.id)] =
         obj.object_to_world[static_cast<std::size_t>(to)] * obj.object_to_world[static_cast<std::size_t>(from)].inverse();
   const Eigen::Matrix3d& K = scene.K;
-  const double umax = static_cast<double>(W - 1), vmax = static_cast<double>(H - 1);
+  // In view: [0, W-1] x [0, H-1], widened by 1e-6 px so that rounding does not push points that
+  // map exactly onto the border (e.g. a static point under zero motion) outside.
+  constexpr double tol = 1e-6;
+  const double umin = -tol, vmin = -tol, umax = static_cast<double>(W - 1) + tol, vmax = static_cast<double>(H - 1) + tol;
   INSTA_DM_OMP(parallel for schedule(dynamic, 2))
   for (Index v = 0; v < H; ++v) {
     for (Index u = 0; u < W; ++u) {
@@ -457,7 +461,7 @@ void render_flow(const Scene& scene, Index from, Index to, const FlowOutputs<T>&
       out.flow(1, v, u) = static_cast<T>(v1 - static_cast<double>(v));
       if (!out.visibility.defined()) continue;
       Visibility vis = Visibility::visible;
-      if (behind || !(u1 >= 0.0 && u1 <= umax && v1 >= 0.0 && v1 <= vmax))
+      if (behind || !(u1 >= umin && u1 <= umax && v1 >= vmin && v1 <= vmax))
         vis = Visibility::out_of_view;
       else if (geo_to.blocked_pixel(X - o1, u1, v1, 1.0 - 1e-7))
         vis = Visibility::occluded;

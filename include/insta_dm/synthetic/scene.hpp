@@ -200,6 +200,40 @@ inline Vector6<double> object_motion(const Scene& scene, int id, Index from, Ind
   return motion_transform(scene, id, from, to).pose_vector();
 }
 
+/// The pose of a box of `size` standing on the ground plane y = ground_y at (x, z) with heading
+/// `yaw` (a rotation about the y axis; yaw 0 faces +z, the road direction).
+inline RigidTransform ground_pose(double ground_y, const Eigen::Vector3d& size, double x, double z, double yaw) {
+  RigidTransform T;
+  T.R = rotation_y<double>(yaw);
+  T.t = Eigen::Vector3d(x, ground_y - 0.5 * size.y(), z);
+  return T;
+}
+
+/// The car texture make_scene uses: body `colour`, dark windows and tyres (see texture.hpp).
+inline Material car_material(std::uint64_t seed, const Eigen::Vector3d& colour, const Eigen::Vector3d& size) {
+  Material m;
+  m.kind = MaterialKind::car;
+  m.seed = seed;
+  m.base = colour;
+  m.accent = Eigen::Vector3d(0.12, 0.14, 0.18);
+  m.scale = Eigen::Vector3d(0.7, 0.5, 2.0);
+  m.size = size;
+  return m;
+}
+
+/// The pedestrian texture make_scene uses: `shirt` above, `trousers` below, a skin-coloured head.
+inline Material pedestrian_material(std::uint64_t seed, const Eigen::Vector3d& shirt, const Eigen::Vector3d& trousers,
+                                    const Eigen::Vector3d& size) {
+  Material m;
+  m.kind = MaterialKind::pedestrian;
+  m.seed = seed;
+  m.base = shirt;
+  m.accent = trousers;
+  m.scale = Eigen::Vector3d(0.3, 0.4, 0.3);
+  m.size = size;
+  return m;
+}
+
 namespace detail {
 
 inline void check_config(const SceneConfig& c) {
@@ -368,22 +402,17 @@ inline Scene make_scene(const SceneConfig& config) {
     o.id = static_cast<int>(k);
     const bool pedestrian = r.bernoulli(config.pedestrian_fraction);
     o.object_class = pedestrian ? ObjectClass::pedestrian : ObjectClass::car;
-    o.material.seed = r.next_u64();
+    const std::uint64_t material_seed = r.next_u64();
     if (pedestrian) {
       const double w = r.uniform(0.5, 0.7);
       o.size = Vec3(w, r.uniform(1.55, 1.85), r.uniform(0.45, 0.65));
-      o.material.kind = MaterialKind::pedestrian;
-      o.material.base = detail::jitter_colour(r, car_colours[r.integer(0, 7)], 0.1);
-      o.material.accent = detail::jitter_colour(r, Vec3(0.2, 0.22, 0.35), 0.1);
-      o.material.scale = Vec3(0.15, 0.2, 0.15);
+      const Vec3 shirt = detail::jitter_colour(r, car_colours[r.integer(0, 7)], 0.1);
+      o.material = pedestrian_material(material_seed, shirt, detail::jitter_colour(r, Vec3(0.2, 0.22, 0.35), 0.1), o.size);
     } else {
       o.size = Vec3(r.uniform(1.55, 1.85), r.uniform(1.4, 1.6), r.uniform(3.9, 4.6));
-      o.material.kind = MaterialKind::car;
-      o.material.base = detail::jitter_colour(r, car_colours[r.integer(0, 7)], 0.05);
-      o.material.accent = detail::jitter_colour(r, Vec3(0.12, 0.14, 0.18), 0.03);
-      o.material.scale = Vec3(0.35, 0.3, 0.5);
+      o.material = car_material(material_seed, detail::jitter_colour(r, car_colours[r.integer(0, 7)], 0.05), o.size);
+      o.material.accent = detail::jitter_colour(r, o.material.accent, 0.03);
     }
-    o.material.size = o.size;
 
     detail::Track tr;
     bool placed = false;
@@ -490,10 +519,7 @@ inline Scene make_scene(const SceneConfig& config) {
     }
     for (Index t = 0; t < F; ++t) {
       const std::size_t i = static_cast<std::size_t>(t);
-      RigidTransform T;
-      T.R = rotation_y<double>(tr.yaw[i]);
-      T.t = Vec3(tr.x[i], s.ground_y - 0.5 * o.size.y(), tr.z[i]);
-      o.object_to_world.push_back(T);
+      o.object_to_world.push_back(ground_pose(s.ground_y, o.size, tr.x[i], tr.z[i], tr.yaw[i]));
     }
     tracks.push_back(tr);
     s.objects.push_back(o);

@@ -169,32 +169,29 @@ inline Vec3 shade_facade(const Material& m, const Vec3& p, int axis) {
 }
 
 inline Vec3 shade_car(const Material& m, const Vec3& p, int axis) {
+  // Body colour with noise; a band of windows in the upper part (all around, with pillars on the
+  // front and back faces) and a dark band of tyres low on the sides. The long sides are often seen
+  // at grazing angles, so along the length (z) only the noise varies, slowly.
   const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
   const double n = fbm(q, 3, m.seed);
   const double yr = (p.y() + 0.5 * m.size.y()) / m.size.y();  // 0 at the roof, 1 at the bottom
   const Vec3 body = m.base * (0.75 + 0.5 * n);
-  // Windows in the upper part of the sides, front and back; a dark band of tyres low on the sides.
-  const double along = axis == 0 ? p.z() / m.size.z() : (axis == 2 ? p.x() / m.size.x() : 0.0);
-  double win = smoothstep(0.08, 0.16, yr) * (1.0 - smoothstep(0.38, 0.46, yr));
-  win *= 1.0 - smoothstep(0.36, 0.44, std::abs(along));
+  double win = smoothstep(0.04, 0.22, yr) * (1.0 - smoothstep(0.34, 0.52, yr));
+  if (axis == 2) win *= 1.0 - smoothstep(0.3, 0.45, std::abs(p.x() / m.size.x()));
   if (axis == 1) win = 0.0;
   const Vec3 glass = m.accent * (0.7 + 0.6 * n);
   Vec3 c = body + win * (glass - body);
-  const double tyre = axis == 0 ? smoothstep(0.72, 0.8, yr) *
-                                      std::max(bump(p.z() - 0.3 * m.size.z(), 0.45), bump(p.z() + 0.3 * m.size.z(), 0.45))
-                                : 0.0;
-  c += tyre * (Vec3(0.08, 0.08, 0.09) * (0.8 + 0.4 * n) - c);
-  const double stripe = bump(yr - 0.6, 0.05);
-  c += 0.35 * stripe * (Vec3::Constant(0.9) - c);
+  const double tyre = axis == 0 ? smoothstep(0.68, 0.88, yr) : 0.0;
+  c += tyre * (Vec3(0.1, 0.1, 0.11) * (0.8 + 0.4 * n) - c);
   return clamp01(c.cwiseProduct(tint(q * 0.5, m.seed, 0.2)));
 }
 
 inline Vec3 shade_pedestrian(const Material& m, const Vec3& p) {
   const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
-  const double n = fbm(q, 3, m.seed);
+  const double n = fbm(q, 2, m.seed);
   const double yr = (p.y() + 0.5 * m.size.y()) / m.size.y();
-  const double legs = smoothstep(0.45, 0.52, yr);
-  const double head = 1.0 - smoothstep(0.1, 0.15, yr);
+  const double legs = smoothstep(0.42, 0.55, yr);
+  const double head = 1.0 - smoothstep(0.08, 0.17, yr);
   Vec3 c = m.base * (0.75 + 0.5 * n);
   c += legs * (m.accent * (0.75 + 0.5 * n) - c);
   c += head * (Vec3(0.8, 0.62, 0.5) * (0.85 + 0.3 * n) - c);
