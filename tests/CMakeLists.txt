@@ -18,6 +18,10 @@ target_compile_features(insta_dm_catch_main PUBLIC cxx_std_17)
 
 file(GLOB INSTA_DM_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 list(SORT INSTA_DM_TEST_SOURCES)
+# libgomp spins at barriers by default; with ctest -j2 on 2 cores (or any other load) the
+# spinning threads starve each other and a 2 s test takes 40 s. Tests check results, not speed.
+set(INSTA_DM_TEST_OMP_WAIT_POLICY "passive" CACHE STRING "OMP_WAIT_POLICY for the tests (empty: leave it)")
+
 foreach(src IN LISTS INSTA_DM_TEST_SOURCES)
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
@@ -25,9 +29,13 @@ foreach(src IN LISTS INSTA_DM_TEST_SOURCES)
   # tests/ for shared test helpers (e.g. a numerical-differentiation header).
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_include_directories(${name} SYSTEM PRIVATE ${INSTA_DM_CERES_INCLUDE_DIR})
+  insta_dm_use_stb(${name})  # image I/O tests (insta_dm/io/kitti_vis.hpp)
   insta_dm_project_warnings(${name})
   add_test(NAME ${name} COMMAND ${name})
   set_tests_properties(${name} PROPERTIES LABELS unit TIMEOUT 600)
+  if(INSTA_DM_TEST_OMP_WAIT_POLICY)
+    set_tests_properties(${name} PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=${INSTA_DM_TEST_OMP_WAIT_POLICY}")
+  endif()
 endforeach()
 
 # CMake globs, meson lists by hand: keep the two in step.

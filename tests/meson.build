@@ -1,7 +1,22 @@
 # The same tests as tests/CMakeLists.txt. Meson has no glob: list every tests/test_*.cpp here,
 # without the .cpp, one quoted name per line (the CMake test "meson_test_list_in_sync" checks).
 insta_dm_tests = [
+  'test_camera',
+  'test_flo',
+  'test_forward_warp',
+  'test_instance_batch',
+  'test_instance_synthesis',
+  'test_inverse_warp',
+  'test_inverse_warp_independent',
+  'test_kitti_vis',
+  'test_losses',
+  'test_npy',
+  'test_options',
+  'test_sampling',
   'test_se3',
+  'test_ssim',
+  'test_synthetic',
+  'test_tensor',
 ]
 
 catch2_dep = dependency('catch2', version: '>= 2.0', include_type: 'system')
@@ -11,14 +26,18 @@ if not cpp.has_header('ceres/jet.h', dependencies: eigen_dep)
   error('tests need <ceres/jet.h> (apt install libceres-dev), or -Dtests=false')
 endif
 
+# Image I/O tests (insta_dm/io/kitti_vis.hpp): Debian's libstb carries the stb implementations.
+stb_dep = dependency('stb', required: false, include_type: 'system')
+
 catch_main = static_library('insta_dm_catch_main', 'catch_main.cpp', dependencies: catch2_dep)
 tests_inc = include_directories('.')
 
 foreach t : insta_dm_tests
   exe = executable(t, t + '.cpp',
-    dependencies: [insta_dm_dep, catch2_dep],
+    dependencies: [insta_dm_dep, catch2_dep, stb_dep],
     link_with: catch_main,
     include_directories: tests_inc,
     override_options: ['warning_level=3', 'werror=true'])
-  test(t, exe, timeout: 600)
+  # Passive OpenMP waits: spinning threads starve each other under parallel tests (see CMake).
+  test(t, exe, timeout: 600, env: {'OMP_WAIT_POLICY': 'passive'})
 endforeach

@@ -65,9 +65,9 @@ template <class T>
 struct LossWorkspace {
   SsimWorkspace<T> ssim;
   std::vector<T> ssim_map;   // (B, C, H, W)
-  std::vector<T> grad_ssim;  // (B, C, H, W)
   std::vector<T> pixel;      // (B, 1, H, W)
   std::vector<T> edge;       // 2 x (B, 1, H, W): the edge weights of L_s
+  std::vector<T> rows;       // per OpenMP thread: one row of W values
   std::vector<double> row_sums;
   std::vector<double> totals;
 };
@@ -140,71 +140,82 @@ void check_gamma(const char* fn, const Options& opt) {
   }
 }
 
-/// pe at pixel (b, y, x): the channel mean of the photometric error, given the SSIM map S.
+/// A per-thread row buffer of W values from ws.rows (sized by reserve_rows before the loop).
 template <class T>
-T photometric_pixel(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih, const TensorView<T, 4>& S,
-                    Index b, Index y, Index x, Index C, PhotometricForm form, T gamma) {
-  using std::abs;
-  T acc = T(0);
-  if (form == PhotometricForm::paper) {
-    for (Index c = 0; c < C; ++c)
-      acc += (T(1) - gamma) * abs(I(b, c, y, x) - Ih(b, c, y, x)) + gamma * (T(1) - S(b, c, y, x));
-  } else {
-    const T ws = T(kReferenceSsimWeight), wl = T(kReferenceL1Weight);
-    for (Index c = 0; c < C; ++c) {
-      const T s = std::min(std::max((T(1) - S(b, c, y, x)) / T(2), T(0)), T(1));
-      const T l = std::min(abs(I(b, c, y, x) - Ih(b, c, y, x)), T(1));
-      acc += ws * s + wl * l;
-    }
-  }
-  return acc / T(C);
+void reserve_rows(LossWorkspace<T>& ws, Index W) {
+  ws.rows.resize(static_cast<std::size_t>(max_threads()) * static_cast<std::size_t>(W));
+}
+template <class T>
+T* thread_row(LossWorkspace<T>& ws, Index W) {
+  return ws.rows.data() + static_cast<std::size_t>(thread_index()) * static_cast<std::size_t>(W);
 }
 
-/// The backward of the photometric map given its SSIM map S (read only by the reference form):
-/// gpe = dL/dpe (B, 1, H, W).
+/// pe of row y of image b into pe[0, W): the channel mean of the photometric error, given the SSIM
+/// map S. Channels outer, pixels inner (contiguous rows vectorise).
+template <class T>
+void photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih, const TensorView<T, 4>& S,
+                     Index b, Index y, PhotometricForm form, T gamma, T* pe) {
+  using std::abs;
+  const Index C = I.size(1), W = I.size(3);
+  const Index si = I.stride(3), sh = Ih.stride(3), ss = S.stride(3);
+  for (Index x = 0; x < W; ++x) pe[x] = T(0);
+  for (Index c = 0; c < C; ++c) {
+    const T* i = &I(b, c, y, 0);
+    const T* h = &Ih(b, c, y, 0);
+    const T* s = &S(b, c, y, 0);
+    if (form == PhotometricForm::paper) {
+      const T wl = T(1) - gamma;
+      for (Index x = 0; x < W; ++x) pe[x] += wl * abs(i[x * si] - h[x * sh]) + gamma * (T(1) - s[x * ss]);
+    } else {
+      const T ws = T(kReferenceSsimWeight), wl = T(kReferenceL1Weight);
+      for (Index x = 0; x < W; ++x) {
+        const T dssim = std::min(std::max((T(1) - s[x * ss]) / T(2), T(0)), T(1));
+        pe[x] += ws * dssim + wl * std::min(abs(i[x * si] - h[x * sh]), T(1));
+      }
+    }
+  }
+  for (Index x = 0; x < W; ++x) pe[x] /= T(C);
+}
+
+/// The backward of the photometric map: gpe = dL/dpe (B, 1, H, W) to the image gradients. The SSIM
+/// map is computed on the way (for the reference form's clamp) and, when ssim_out is defined, kept.
 template <class T>
 void photometric_backward_impl(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih,
-                               const TensorView<T, 4>& S, const TensorView<const T, 4>& gpe,
-                               const TensorView<T, 4>& grad_I, const TensorView<T, 4>& grad_Ih,
-                               LossWorkspace<T>& ws, const Options& opt) {
+                               const TensorView<const T, 4>& gpe, const TensorView<T, 4>& grad_I,
+                               const TensorView<T, 4>& grad_Ih, LossWorkspace<T>& ws, const Options& opt,
+                               const TensorView<T, 4>& ssim_out) {
   using std::abs;
   const Index B = I.size(0), C = I.size(1), H = I.size(2), W = I.size(3);
   const bool paper = opt.photometric == PhotometricForm::paper;
   const T gamma = static_cast<T>(opt.ssim_gamma);
   const T half_ws = T(kReferenceSsimWeight) / T(2), wl = T(kReferenceL1Weight);
-  const TensorView<T, 4> gS = workspace_view(ws.grad_ssim, B, C, H, W);
-  // dL/dSSIM
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      const T g = gpe(b, 0, y, x) / T(C);
-      for (Index c = 0; c < C; ++c) {
-        if (paper) {
-          gS(b, c, y, x) = -gamma * g;
-        } else {
-          const T s = (T(1) - S(b, c, y, x)) / T(2);
-          gS(b, c, y, x) = (s >= T(0) && s <= T(1)) ? -half_ws * g : T(0);
-        }
-      }
-    }
-  }
-  ssim_backward<T>(I, Ih, gS, grad_I, grad_Ih, ws.ssim);
+  // dL/dSSIM = -gamma dL/dpe / C (paper); -0.85 / 2 dL/dpe / C inside the clamp (reference)
+  const auto upstream = [&](Index b, Index, Index y, Index x, T s) {
+    const T g = gpe(b, 0, y, x) / T(C);
+    if (paper) return -gamma * g;
+    const T d = (T(1) - s) / T(2);
+    return (d >= T(0) && d <= T(1)) ? -half_ws * g : T(0);
+  };
+  detail::ssim_backward_impl<T>(I, Ih, upstream, grad_I, grad_Ih, ws.ssim, SsimConstants{}, ssim_out);
+  reserve_rows(ws, W);
   // + the L1 term (sign(0) = 0; the reference's clamp at 1 passes gradient where |d| <= 1)
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < B * H; ++r) {
     const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      const T g = gpe(b, 0, y, x) / T(C);
-      for (Index c = 0; c < C; ++c) {
-        const T d = I(b, c, y, x) - Ih(b, c, y, x);
-        T gl;
-        if (paper)
-          gl = (T(1) - gamma) * g * sign(d);
-        else
-          gl = abs(d) <= T(1) ? wl * g * sign(d) : T(0);
-        if (grad_I.defined()) grad_I(b, c, y, x) += gl;
-        if (grad_Ih.defined()) grad_Ih(b, c, y, x) -= gl;
+    T* g = thread_row(ws, W);  // the L1 weight times dL/dpe / C
+    for (Index x = 0; x < W; ++x) g[x] = (paper ? T(1) - gamma : wl) * (gpe(b, 0, y, x) / T(C));
+    for (Index c = 0; c < C; ++c) {
+      const T* i = &I(b, c, y, 0);
+      const T* h = &Ih(b, c, y, 0);
+      const Index si = I.stride(3), sh = Ih.stride(3);
+      T* gi = grad_I.defined() ? &grad_I(b, c, y, 0) : nullptr;
+      T* gh = grad_Ih.defined() ? &grad_Ih(b, c, y, 0) : nullptr;
+      const Index sgi = grad_I.defined() ? grad_I.stride(3) : 0, sgh = grad_Ih.defined() ? grad_Ih.stride(3) : 0;
+      for (Index x = 0; x < W; ++x) {
+        const T d = i[x * si] - h[x * sh];
+        const T gl = (paper || abs(d) <= T(1)) ? g[x] * sign(d) : T(0);
+        if (gi) gi[x * sgi] += gl;
+        if (gh) gh[x * sgh] -= gl;
       }
     }
   }
@@ -232,11 +243,13 @@ void photometric_error(const TensorView<const T, 4>& target, const TensorView<co
   const TensorView<T, 4> S = detail::workspace_view(ws.ssim_map, B, C, H, W);
   ssim<T>(target, synthesized, S, ws.ssim);
   const T gamma = static_cast<T>(opt.ssim_gamma);
+  detail::reserve_rows(ws, W);
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < B * H; ++r) {
     const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x)
-      out(b, 0, y, x) = detail::photometric_pixel(target, synthesized, S, b, y, x, C, opt.photometric, gamma);
+    T* pe = detail::thread_row(ws, W);
+    detail::photometric_row(target, synthesized, S, b, y, opt.photometric, gamma, pe);
+    for (Index x = 0; x < W; ++x) out(b, 0, y, x) = pe[x];
   }
 }
 
@@ -257,12 +270,7 @@ void photometric_error_backward(const TensorView<const T, 4>& target, const Tens
   detail::check_optional_shape(fn, "grad_synthesized", grad_synthesized, {B, C, H, W});
   detail::check_gamma<T>(fn, opt);
   if (!grad_target.defined() && !grad_synthesized.defined()) return;
-  TensorView<T, 4> S;
-  if (opt.photometric == PhotometricForm::reference) {
-    S = detail::workspace_view(ws.ssim_map, B, C, H, W);
-    ssim<T>(target, synthesized, S, ws.ssim);
-  }
-  detail::photometric_backward_impl(target, synthesized, S, grad_out, grad_target, grad_synthesized, ws, opt);
+  detail::photometric_backward_impl<T>(target, synthesized, grad_out, grad_target, grad_synthesized, ws, opt, {});
 }
 
 template <class T>
@@ -310,15 +318,17 @@ double reconstruction_loss(const ReconstructionInputs<T>& in, LossWorkspace<T>& 
   ssim<T>(in.target, in.synthesized, S, ws.ssim);
   const T gamma = static_cast<T>(opt.ssim_gamma);
   ws.row_sums.resize(static_cast<std::size_t>(2 * B * H));
+  detail::reserve_rows(ws, W);
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < B * H; ++r) {
     const Index b = r / H, y = r % H;
+    T* pe = detail::thread_row(ws, W);
+    detail::photometric_row(in.target, in.synthesized, S, b, y, opt.photometric, gamma, pe);
     double sw = 0, sm = 0;
     for (Index x = 0; x < W; ++x) {
-      const T pe = detail::photometric_pixel(in.target, in.synthesized, S, b, y, x, C, opt.photometric, gamma);
-      if (photometric_map.defined()) photometric_map(b, 0, y, x) = pe;
+      if (photometric_map.defined()) photometric_map(b, 0, y, x) = pe[x];
       const T w = in.weight(b, 0, y, x);
-      if (w != T(0)) sw += double(w) * double(pe);
+      if (w != T(0)) sw += double(w) * double(pe[x]);
       sm += double(in.valid(b, 0, y, x));
     }
     ws.row_sums[static_cast<std::size_t>(2 * r)] = sw;
@@ -352,24 +362,34 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
     return;
   }
   const T scale = static_cast<T>(double(grad_loss) / total);
+  // dL_r/dpe = V / sum(M), then through the photometric map (which leaves the SSIM map in S) ...
   const TensorView<T, 4> S = detail::workspace_view(ws.ssim_map, B, C, H, W);
-  ssim<T>(in.target, in.synthesized, S, ws.ssim);
+  if (want_images) {
+    const TensorView<T, 4> gpe = detail::workspace_view(ws.pixel, B, 1, H, W);
+    INSTA_DM_OMP(parallel for schedule(static))
+    for (Index r = 0; r < B * H; ++r) {
+      const Index b = r / H, y = r % H;
+      for (Index x = 0; x < W; ++x) {
+        const T w = in.weight(b, 0, y, x);
+        gpe(b, 0, y, x) = w != T(0) ? scale * w : T(0);
+      }
+    }
+    detail::photometric_backward_impl<T>(in.target, in.synthesized, gpe, grad_in.target, grad_in.synthesized, ws,
+                                         opt, S);
+  } else {
+    ssim<T>(in.target, in.synthesized, S, ws.ssim);
+  }
+  // ... and dL_r/dV = pe / sum(M).
+  if (!grad_in.weight.defined()) return;
   const T gamma = static_cast<T>(opt.ssim_gamma);
-  const TensorView<T, 4> gpe = detail::workspace_view(ws.pixel, B, 1, H, W);
+  detail::reserve_rows(ws, W);
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < B * H; ++r) {
     const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      const T w = in.weight(b, 0, y, x);
-      gpe(b, 0, y, x) = w != T(0) ? scale * w : T(0);
-      if (grad_in.weight.defined())
-        grad_in.weight(b, 0, y, x) =
-            scale * detail::photometric_pixel(in.target, in.synthesized, S, b, y, x, C, opt.photometric, gamma);
-    }
+    T* pe = detail::thread_row(ws, W);
+    detail::photometric_row(in.target, in.synthesized, S, b, y, opt.photometric, gamma, pe);
+    for (Index x = 0; x < W; ++x) grad_in.weight(b, 0, y, x) = scale * pe[x];
   }
-  if (want_images)
-    detail::photometric_backward_impl<T>(in.target, in.synthesized, S, gpe, grad_in.target, grad_in.synthesized,
-                                         ws, opt);
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -137,8 +137,8 @@ struct SsimTerms {
   T value() const { return (n1 * n2) / (d1 * d2); }
 };
 
-/// Adjoint of the reflected 3-tap sum along one axis: out[i] = sum of the in[j] whose window reads
-/// tap i. `at(j)` reads input j in [0, n-1].
+/// Adjoint of the reflected 3-tap sum along one axis at tap i of n (n >= 2): the sum of in[j] over
+/// every window j that reads tap i, reflected reads included. `at(j)` reads in[j].
 template <class T, class F>
 T adjoint_tap3(F&& at, Index i, Index n) {
   T s = at(i);
@@ -147,6 +147,34 @@ T adjoint_tap3(F&& at, Index i, Index n) {
   if (i == 1) s += at(0);
   if (i == n - 2) s += at(n - 1);
   return s;
+}
+
+/// The rows (and their multiplicities, 1 or 2) whose windows read row `row` of n: rows[0..count).
+struct AdjointRows {
+  Index rows[3];
+  int weight[3];
+  int count = 0;
+  AdjointRows(Index row, Index n) {
+    const Index cand[3] = {row - 1, row, row + 1};
+    for (Index j : cand) {
+      if (j < 0 || j >= n) continue;
+      int w = 1;
+      if (j == 0 && row == 1) ++w;      // window 0 reads row 1 twice (row -1 reflects to 1)
+      if (j == n - 1 && row == n - 2) ++w;  // window n-1 reads row n-2 twice
+      rows[count] = j;
+      weight[count] = w;
+      ++count;
+    }
+  }
+};
+
+/// out[i] = the adjoint 3-tap sum of in along a row of n >= 2 values (out and in distinct).
+template <class T>
+void adjoint_tap3_row(const T* in, T* out, Index n) {
+  const auto at = [in](Index j) { return in[j]; };
+  for (Index i = 0; i < std::min<Index>(2, n); ++i) out[i] = adjoint_tap3<T>(at, i, n);
+  for (Index i = 2; i + 2 < n; ++i) out[i] = in[i - 1] + in[i] + in[i + 1];
+  for (Index i = std::max<Index>(2, n - 2); i < n; ++i) out[i] = adjoint_tap3<T>(at, i, n);
 }
 
 }  // namespace detail
@@ -170,12 +198,105 @@ void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, cons
     T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * static_cast<std::size_t>(10 * W);
     T* m = v + 5 * W;
     detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
+    T* o = &out(b, c, row, 0);
+    const Index so = out.stride(3);
     for (Index i = 0; i < W; ++i) {
       const detail::SsimTerms<T> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      out(b, c, row, i) = t.value();
+      o[i * so] = t.value();
     }
   }
 }
+
+namespace detail {
+
+/// The backward of ssim with the upstream gradient given per pixel as
+/// `upstream(b, c, row, col, ssim_value)` (so that a clamp of SSIM downstream needs no second pass)
+/// and, when `ssim_out` is defined, the SSIM map written on the way. Shapes checked by the caller.
+template <class T, class Upstream>
+void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, Upstream&& upstream,
+                        const TensorView<T, 4>& grad_x, const TensorView<T, 4>& grad_y, SsimWorkspace<T>& ws,
+                        const SsimConstants& constants, const TensorView<T, 4>& ssim_out) {
+  const Index B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
+  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
+  const int threads = max_threads();
+  const std::size_t row_len = static_cast<std::size_t>(10 * W);
+  ws.rows.resize(static_cast<std::size_t>(threads) * row_len);
+  const Index plane = H * W, n = B * C * plane;
+  ws.grads.resize(static_cast<std::size_t>(4 * n));
+  T* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
+  const Index rows = B * C * H;
+  const T ninth = T(1) / T(9);
+
+  // 1. dL/d(box means) per pixel, with the 1/9 of the mean folded in.
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < rows; ++r) {
+    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
+    T* v = ws.rows.data() + static_cast<std::size_t>(thread_index()) * row_len;
+    T* m = v + 5 * W;
+    ssim_box_means_row(x, y, b, c, row, H, W, v, m);
+    const Index base = r * W;
+    T* so = ssim_out.defined() ? &ssim_out(b, c, row, 0) : nullptr;
+    const Index sso = ssim_out.defined() ? ssim_out.stride(3) : 0;
+    for (Index i = 0; i < W; ++i) {
+      const T mx = m[i], my = m[W + i];
+      const SsimTerms<T> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+      const T inv1 = T(1) / t.d1, inv2 = T(1) / t.d2, invD = inv1 * inv2;
+      const T value = t.value();  // as the forward computes it, bit for bit
+      if (so) so[i * sso] = value;
+      const T g = upstream(b, c, row, i, value) * ninth;
+      const T gs = g * value;
+      const T a1 = g * t.n2 * invD, a2 = g * t.n1 * invD, b1 = -gs * inv1, b2 = -gs * inv2;
+      G[base + i] = T(2) * my * (a1 - a2) + T(2) * mx * (b1 - b2);
+      G[n + base + i] = T(2) * mx * (a1 - a2) + T(2) * my * (b1 - b2);
+      G[2 * n + base + i] = b2;
+      G[3 * n + base + i] = T(2) * a2;
+    }
+  }
+
+  // 2. The adjoint box filter of the G maps (columns, then rows), combined with x and y.
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < rows; ++r) {
+    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
+    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
+    T* a = v + 5 * W;
+    const Index pbase = (r - row) * W;  // start of plane (b, c) in the G maps
+    const detail::AdjointRows adj(row, H);
+    for (int k = 0; k < 4; ++k) {
+      T* vk = v + k * W;
+      for (int j = 0; j < adj.count; ++j) {
+        const T* Gj = G + k * n + pbase + adj.rows[j] * W;
+        if (j == 0 && adj.weight[j] == 1)
+          for (Index i = 0; i < W; ++i) vk[i] = Gj[i];
+        else if (j == 0)
+          for (Index i = 0; i < W; ++i) vk[i] = Gj[i] + Gj[i];
+        else if (adj.weight[j] == 1)
+          for (Index i = 0; i < W; ++i) vk[i] += Gj[i];
+        else
+          for (Index i = 0; i < W; ++i) vk[i] += Gj[i] + Gj[i];
+      }
+      detail::adjoint_tap3_row(vk, a + k * W, W);
+    }
+    const T* xr = &x(b, c, row, 0);
+    const T* yr = &y(b, c, row, 0);
+    const Index sx = x.stride(3), sy = y.stride(3);
+    const T* A_mx = a;
+    const T* A_my = a + W;
+    const T* A_v = a + 2 * W;
+    const T* A_xy = a + 3 * W;
+    if (grad_x.defined()) {
+      T* gx = &grad_x(b, c, row, 0);
+      const Index sg = grad_x.stride(3);
+      for (Index i = 0; i < W; ++i) gx[i * sg] = A_mx[i] + T(2) * xr[i * sx] * A_v[i] + yr[i * sy] * A_xy[i];
+    }
+    if (grad_y.defined()) {
+      T* gy = &grad_y(b, c, row, 0);
+      const Index sg = grad_y.stride(3);
+      for (Index i = 0; i < W; ++i) gy[i * sg] = A_my[i] + T(2) * yr[i * sy] * A_v[i] + xr[i * sx] * A_xy[i];
+    }
+  }
+}
+
+}  // namespace detail
 
 /// The backward of ssim: from grad_out = dL/dSSIM (B, C, H, W) to grad_x and grad_y (each filled,
 /// overwritten, only when given). Recomputes the box means from x and y.
@@ -191,63 +312,8 @@ void ssim_backward(const TensorView<const T, 4>& x, const TensorView<const T, 4>
   detail::check_optional_shape(fn, "grad_x", grad_x, {B, C, H, W});
   detail::check_optional_shape(fn, "grad_y", grad_y, {B, C, H, W});
   if (!grad_x.defined() && !grad_y.defined()) return;
-  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
-  const int threads = max_threads();
-  const std::size_t row_len = static_cast<std::size_t>(10 * W);
-  ws.rows.resize(static_cast<std::size_t>(threads) * row_len);
-  const Index plane = H * W, n = B * C * plane;
-  ws.grads.resize(static_cast<std::size_t>(4 * n));
-  T* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
-  const Index rows = B * C * H;
-  const T ninth = T(1) / T(9);
-
-  // 1. dL/d(box means) per pixel, with the 1/9 of the mean folded in.
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < rows; ++r) {
-    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
-    T* m = v + 5 * W;
-    detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
-    const Index base = r * W;
-    for (Index i = 0; i < W; ++i) {
-      const T mx = m[i], my = m[W + i];
-      const detail::SsimTerms<T> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      const T g = grad_out(b, c, row, i) * ninth;
-      const T D = t.d1 * t.d2;
-      const T s = (t.n1 * t.n2) / D;
-      const T a1 = g * t.n2 / D, a2 = g * t.n1 / D, b1 = -g * s / t.d1, b2 = -g * s / t.d2;
-      G[base + i] = T(2) * my * (a1 - a2) + T(2) * mx * (b1 - b2);
-      G[n + base + i] = T(2) * mx * (a1 - a2) + T(2) * my * (b1 - b2);
-      G[2 * n + base + i] = b2;
-      G[3 * n + base + i] = T(2) * a2;
-    }
-  }
-
-  // 2. The adjoint box filter of the G maps (columns, then rows), combined with x and y.
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < rows; ++r) {
-    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
-    const Index pbase = (r - row) * W;  // start of plane (b, c)
-    for (int k = 0; k < 4; ++k) {
-      const T* Gk = G + k * n + pbase;
-      T* vk = v + k * W;
-      for (Index i = 0; i < W; ++i)
-        vk[i] = detail::adjoint_tap3<T>([&](Index j) { return Gk[j * W + i]; }, row, H);
-    }
-    T* a = v + 5 * W;
-    for (int k = 0; k < 4; ++k) {
-      const T* vk = v + k * W;
-      T* ak = a + k * W;
-      for (Index i = 0; i < W; ++i) ak[i] = detail::adjoint_tap3<T>([&](Index j) { return vk[j]; }, i, W);
-    }
-    for (Index i = 0; i < W; ++i) {
-      const T xv = x(b, c, row, i), yv = y(b, c, row, i);
-      const T A_mx = a[i], A_my = a[W + i], A_v = a[2 * W + i], A_xy = a[3 * W + i];
-      if (grad_x.defined()) grad_x(b, c, row, i) = A_mx + T(2) * xv * A_v + yv * A_xy;
-      if (grad_y.defined()) grad_y(b, c, row, i) = A_my + T(2) * yv * A_v + xv * A_xy;
-    }
-  }
+  const auto upstream = [&grad_out](Index b, Index c, Index row, Index i, T) { return grad_out(b, c, row, i); };
+  detail::ssim_backward_impl<T>(x, y, upstream, grad_x, grad_y, ws, constants, TensorView<T, 4>());
 }
 
 }  // namespace insta_dm

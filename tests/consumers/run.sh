@@ -63,31 +63,47 @@ fi
 if grep -q 'set(insta_dm_WITH_OPENMP ON)' "$config"; then openmp=1; else openmp=0; fi
 echo "installed $(wc -l < "$work_dir/headers.installed") headers, OpenMP: $openmp"
 
-# 2. find_package consumer; package registries off, so only the prefix counts.
-step "find_package consumer"
-"$cmake_bin" -S "$here/cmake" -B "$work_dir/cmake-consumer" \
-  -DCMAKE_PREFIX_PATH="$prefix" -DCMAKE_FIND_USE_PACKAGE_REGISTRY=OFF \
-  -DCMAKE_FIND_USE_SYSTEM_PACKAGE_REGISTRY=OFF -DCMAKE_BUILD_TYPE=Release \
-  ${CXX:+-DCMAKE_CXX_COMPILER="$CXX"} > "$work_dir/cmake-consumer.log" 2>&1 \
-  || { cat "$work_dir/cmake-consumer.log"; echo "consumers: configuring cmake/ failed" >&2; exit 1; }
-grep 'insta_dm' "$work_dir/cmake-consumer.log" || true
-found_dir="$(sed -n 's/^insta_dm_DIR:PATH=//p' "$work_dir/cmake-consumer/CMakeCache.txt")"
-if [[ "$found_dir" != "$prefix/"* ]]; then
-  echo "consumers: find_package found insta_dm at '$found_dir', not in $prefix" >&2; exit 1
-fi
-"$cmake_bin" --build "$work_dir/cmake-consumer"
-"$work_dir/cmake-consumer/consumer" --expect-openmp=$openmp
+# The two consumers are independent: build them at the same time (each one compiles the warp).
+cmake_consumer() {
+  "$cmake_bin" -S "$here/cmake" -B "$work_dir/cmake-consumer" \
+    -DCMAKE_PREFIX_PATH="$prefix" -DCMAKE_FIND_USE_PACKAGE_REGISTRY=OFF \
+    -DCMAKE_FIND_USE_SYSTEM_PACKAGE_REGISTRY=OFF -DCMAKE_BUILD_TYPE=Release \
+    ${CXX:+-DCMAKE_CXX_COMPILER="$CXX"}
+  local found_dir
+  found_dir="$(sed -n 's/^insta_dm_DIR:PATH=//p' "$work_dir/cmake-consumer/CMakeCache.txt")"
+  if [[ "$found_dir" != "$prefix/"* ]]; then
+    echo "consumers: find_package found insta_dm at '$found_dir', not in $prefix" >&2; return 1
+  fi
+  "$cmake_bin" --build "$work_dir/cmake-consumer"
+  "$work_dir/cmake-consumer/consumer" --expect-openmp=$openmp
+}
 
-# 3. pkg-config consumer, only the temporary prefix on the search path.
-step "pkg-config consumer"
-mkdir -p "$work_dir/pkgconfig-consumer"
-export PKG_CONFIG_PATH="$prefix/share/pkgconfig${PKG_CONFIG_PATH:+:$PKG_CONFIG_PATH}"
-echo "pkg-config --cflags insta_dm: $(pkg-config --cflags insta_dm)"
-echo "pkg-config --libs insta_dm:   $(pkg-config --libs insta_dm)"
-[[ "$(pkg-config --modversion insta_dm)" == "$(sed -n 's/^set(PACKAGE_VERSION "\(.*\)")$/\1/p' \
-   "$prefix/share/cmake/insta_dm/insta_dmConfigVersion.cmake")" ]] \
-  || { echo "consumers: pkg-config and CMake versions differ" >&2; exit 1; }
-make --no-print-directory -C "$here/pkgconfig" BUILD_DIR="$work_dir/pkgconfig-consumer" ${CXX:+CXX="$CXX"}
-"$work_dir/pkgconfig-consumer/consumer" --expect-openmp=$openmp
+# Only the temporary prefix on pkg-config's search path (before anything else).
+pkgconfig_consumer() {
+  export PKG_CONFIG_PATH="$prefix/share/pkgconfig${PKG_CONFIG_PATH:+:$PKG_CONFIG_PATH}"
+  echo "pkg-config --cflags insta_dm: $(pkg-config --cflags insta_dm)"
+  echo "pkg-config --libs insta_dm:   $(pkg-config --libs insta_dm)"
+  local pc_version cmake_version
+  pc_version="$(pkg-config --modversion insta_dm)"
+  cmake_version="$(sed -n 's/^set(PACKAGE_VERSION "\(.*\)")$/\1/p' "$prefix/share/cmake/insta_dm/insta_dmConfigVersion.cmake")"
+  if [[ "$pc_version" != "$cmake_version" ]]; then
+    echo "consumers: pkg-config says version $pc_version, the CMake package $cmake_version" >&2; return 1
+  fi
+  mkdir -p "$work_dir/pkgconfig-consumer"
+  make --no-print-directory -C "$here/pkgconfig" BUILD_DIR="$work_dir/pkgconfig-consumer" ${CXX:+CXX="$CXX"}
+  "$work_dir/pkgconfig-consumer/consumer" --expect-openmp=$openmp
+}
 
+( set -e; cmake_consumer ) > "$work_dir/cmake-consumer.log" 2>&1 &
+cmake_pid=$!
+( set -e; pkgconfig_consumer ) > "$work_dir/pkgconfig-consumer.log" 2>&1 &
+pkgconfig_pid=$!
+status=0
+step "find_package consumer (cmake/)"
+if wait $cmake_pid; then cat "$work_dir/cmake-consumer.log"; else
+  cat "$work_dir/cmake-consumer.log"; echo "consumers: the find_package consumer FAILED" >&2; status=1; fi
+step "pkg-config consumer (pkgconfig/)"
+if wait $pkgconfig_pid; then cat "$work_dir/pkgconfig-consumer.log"; else
+  cat "$work_dir/pkgconfig-consumer.log"; echo "consumers: the pkg-config consumer FAILED" >&2; status=1; fi
+[[ $status -eq 0 ]] || exit 1
 step "both consumers passed"

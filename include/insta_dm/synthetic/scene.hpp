@@ -2,8 +2,11 @@
 //
 // A scene is plain data: a camera trajectory, a static world (ground plane, building boxes, a sky
 // sphere) and dynamic objects (boxes) with one rigid pose per frame. `make_scene` draws one from a
-// seed, deterministically on every platform (splitmix64, no <random> distributions); tests and
-// users may also edit or build a Scene by hand. render.hpp ray-casts it.
+// seed, deterministically: the random stream is splitmix64 (no <random> distributions, whose
+// output differs between standard libraries), so every platform draws the same numbers; the
+// trajectories then go through std::sin / std::cos / std::atan2, which different libms may round
+// differently in the last bit. Tests and users may also edit or build a Scene by hand.
+// render.hpp ray-casts it.
 //
 // The world ("road") frame follows the camera convention: x right, y down, z forward along the
 // road. The camera starts at the origin, the ground is the plane y = camera_height, the road axis
@@ -255,7 +258,8 @@ inline void check_config(const SceneConfig& c) {
   need(std::isfinite(c.max_speed) && c.max_speed >= c.min_speed, "max_speed", ">= min_speed", c.max_speed);
   need(c.max_speed <= 5, "max_speed", "<= 5 m per frame", c.max_speed);
   need(c.pedestrian_fraction >= 0 && c.pedestrian_fraction <= 1, "pedestrian_fraction", "in [0, 1]", c.pedestrian_fraction);
-  need(std::isfinite(c.sky_radius) && c.sky_radius >= 200, "sky_radius", "finite and >= 200", c.sky_radius);
+  need(std::isfinite(c.sky_radius) && c.sky_radius >= 300, "sky_radius", "finite and >= 300 (beyond the closing building)",
+       c.sky_radius);
 }
 
 inline Vec3 jitter_colour(Rng& rng, const Vec3& c, double amount) {

@@ -39,15 +39,23 @@ inline double lattice_value(std::int64_t x, std::int64_t y, std::int64_t z, std:
 inline double fade(double t) { return t * t * t * (t * (t * 6.0 - 15.0) + 10.0); }
 
 /// 3-D value noise in [0, 1]: trilinear interpolation (with quintic weights) of lattice values.
+/// (lattice_value of the eight corners, with the per-axis products hoisted.)
 inline double value_noise(const Vec3& p, std::uint64_t seed) {
   const double fx = std::floor(p.x()), fy = std::floor(p.y()), fz = std::floor(p.z());
-  const std::int64_t ix = static_cast<std::int64_t>(fx), iy = static_cast<std::int64_t>(fy), iz = static_cast<std::int64_t>(fz);
+  const std::uint64_t ix = static_cast<std::uint64_t>(static_cast<std::int64_t>(fx));
+  const std::uint64_t iy = static_cast<std::uint64_t>(static_cast<std::int64_t>(fy));
+  const std::uint64_t iz = static_cast<std::uint64_t>(static_cast<std::int64_t>(fz));
   const double tx = fade(p.x() - fx), ty = fade(p.y() - fy), tz = fade(p.z() - fz);
+  const std::uint64_t hx[2] = {ix * 0x9e3779b97f4a7c15ULL, (ix + 1) * 0x9e3779b97f4a7c15ULL};
+  const std::uint64_t hy[2] = {iy * 0xc2b2ae3d27d4eb4fULL, (iy + 1) * 0xc2b2ae3d27d4eb4fULL};
+  const std::uint64_t hz[2] = {iz * 0x165667b19e3779f9ULL, (iz + 1) * 0x165667b19e3779f9ULL};
+  auto val = [&](int a, int b, int c) {
+    return static_cast<double>(mix64(seed ^ hx[a] ^ hy[b] ^ hz[c]) >> 11) * 0x1.0p-53;
+  };
   double c[2][2];
   for (int dz = 0; dz < 2; ++dz)
     for (int dy = 0; dy < 2; ++dy) {
-      const double a = lattice_value(ix, iy + dy, iz + dz, seed);
-      const double b = lattice_value(ix + 1, iy + dy, iz + dz, seed);
+      const double a = val(0, dy, dz), b = val(1, dy, dz);
       c[dz][dy] = a + (b - a) * tx;
     }
   const double y0 = c[0][0] + (c[0][1] - c[0][0]) * ty;
@@ -142,8 +150,11 @@ inline Vec3 shade_ground(const Material& m, const Vec3& p) {
   const double ax = std::abs(p.x());
   const double side = smoothstep(m.road_half_width - 0.3, m.road_half_width + 0.3, ax);
   const Vec3 asphalt = m.base * (0.6 + 0.8 * n);
-  const Vec3 sidewalk = Vec3(0.62, 0.58, 0.52) * (0.65 + 0.5 * fbm(q * 0.5, 2, hash_combine(m.seed, 9)));
-  Vec3 c = asphalt * (1.0 - side) + sidewalk * side;
+  Vec3 c = asphalt;
+  if (side > 0.0) {
+    const Vec3 sidewalk = Vec3(0.62, 0.58, 0.52) * (0.65 + 0.5 * fbm(q * 0.5, 2, hash_combine(m.seed, 9)));
+    c = asphalt * (1.0 - side) + sidewalk * side;
+  }
   double mark = bump(ax - (m.road_half_width - 0.45), 0.3);  // edge lines
   for (int k = 1; (k - 0.5) * m.lane_width < m.road_half_width - 1.0; ++k)  // lines between lanes
     mark = std::max(mark, bump(ax - (k - 0.5) * m.lane_width, 0.3));
@@ -162,9 +173,11 @@ inline Vec3 shade_facade(const Material& m, const Vec3& p, int axis) {
     win *= 1.0 - 0.7 * soft_pulse(p.z(), 3.0 * m.period_h, 0.2, 0.15);
   else
     win *= soft_pulse(p.x(), m.period_h, 0.55, 0.22);
-  const Vec3 wall = m.base * (0.7 + 0.6 * n);
-  const Vec3 glass = m.accent * (0.6 + 0.8 * fbm(q * 0.5, 2, hash_combine(m.seed, 7)));
-  const Vec3 c = wall + win * (glass - wall);
+  Vec3 c = m.base * (0.7 + 0.6 * n);
+  if (win > 0.0) {
+    const Vec3 glass = m.accent * (0.6 + 0.8 * fbm(q * 0.5, 2, hash_combine(m.seed, 7)));
+    c += win * (glass - c);
+  }
   return clamp01(c.cwiseProduct(tint(q * 0.3, m.seed, 0.2)));
 }
 

@@ -1,0 +1,152 @@
+// examples/train/api.hpp: the training example's programmatic interface, free of LibTorch headers.
+//
+// insta_dm_train (main.cpp) parses its command line into these structs and calls these functions;
+// the tests (tests/train/) call them directly. Everything that needs LibTorch lives in the
+// library insta_dm_train_lib (nets.cpp, ops.cpp, trainer.cpp), so that only those translation
+// units pay LibTorch's compile time.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <insta_dm/options.hpp>
+
+#include "metrics.hpp"
+
+namespace insta_dm::train {
+
+/// The six configurations of the paper's Table 1 (instance knowledge, geometric consistency,
+/// object warping).
+enum class Variant {
+  baseline,     ///< no instances, no L_g: SC-SfMLearner without its geometric consistency
+  baseline_gc,  ///< no instances, L_g: SC-SfMLearner
+  inverse,      ///< instances, objects inverse-warped with their own motion, no L_g
+  inverse_gc,   ///< the same with L_g
+  forward,      ///< instances, objects forward-warped to the intermediate frame, no L_g
+  full,         ///< the complete method: forward warping of objects and L_g
+};
+
+struct VariantFlags {
+  bool instances;        ///< instance masks used (background-masked Ego-PoseNet input, Obj-PoseNet)
+  bool geometric;        ///< L_g and the (1 - D^diff) weight of V
+  bool forward_objects;  ///< objects through the forward-warped intermediate frame (else inverse)
+};
+
+VariantFlags flags_of(Variant v);
+/// "baseline", "baseline+gc", "inverse", "inverse+gc", "forward", "full".
+const char* name_of(Variant v);
+/// The inverse of name_of; std::invalid_argument naming the accepted values otherwise.
+Variant parse_variant(const std::string& name);
+/// All six, in the order of Table 1.
+std::vector<Variant> all_variants();
+
+/// Where the frames come from and how they are prepared.
+struct DataConfig {
+  std::string data;        ///< a KITTI-VIS-layout folder; empty: the built-in synthetic dataset
+  std::string cache;       ///< root of the synthetic dataset cache; empty: $XDG_CACHE_HOME/insta_dm
+                           ///< or ~/.cache/insta_dm
+  std::int64_t width = 208, height = 64;  ///< network input size (frames are resized to it)
+  std::int64_t max_instances = 3;         ///< mni: instances per frame, the largest first
+  std::string association = "auto";       ///< "flow" (the authors' loader), "ids" (channels
+                                          ///< already tracked), "auto" (flow when flows exist)
+  double iou_threshold = 0.5;             ///< tau of the IoU matching (paper §4.2)
+  bool augment = true;                    ///< random scale [1, 1.15], crop, horizontal flip
+  // The synthetic dataset (ignored with `data`).
+  std::int64_t synthetic_scenes = 12;
+  std::int64_t synthetic_frames = 40;
+  std::int64_t synthetic_objects = 6;
+  std::uint64_t synthetic_seed = 0;
+  // Evaluation: frames of the val split with ground-truth depth, evenly spaced; 0: all.
+  std::int64_t eval_frames = 160;
+  bool verbose = true;  ///< print what is loaded or generated
+};
+
+struct TrainConfig {
+  DataConfig data;
+  std::string out = "out/train";  ///< run folder: log.csv, checkpoint.pt, pictures/, eval.json
+  Options options = Options::paper();
+  Variant variant = Variant::full;
+  std::int64_t batch_size = 4;
+  std::int64_t steps = 300;           ///< total optimiser steps of the run (a resumed run continues to it)
+  double lr = 1e-4;
+  double beta1 = 0.9, beta2 = 0.999;
+  std::int64_t lr_decay_epochs = 50;  ///< lr halves every this many epochs (0: never)
+  std::int64_t epoch_size = 0;        ///< steps per epoch; 0: one pass over the training samples
+  double height_prior_init = 0.02;    ///< p_h of L_h (learnable)
+  double height_prior_lr_scale = 0.1;
+  std::string disparity = "sigmoid";  ///< DepthNet output: "sigmoid" (10 s + 0.01) or "softplus"
+  std::uint64_t seed = 0;
+  int threads = 0;                    ///< 0: all cores
+  std::int64_t vis_every = 100;       ///< PNG every this many steps (0: only at the end)
+  std::int64_t checkpoint_every = 100;
+  bool evaluate_at_end = true;
+  bool resume = false;                ///< continue from out/checkpoint.pt
+  bool progress = true;               ///< progress bar on stderr
+  bool write_pictures = true;
+  double time_limit_s = 0;            ///< stop (with a checkpoint) after this many seconds; 0: none
+  std::int64_t inject_nan_at_step = -1;  ///< testing: the loss of this step becomes NaN
+};
+
+/// Every loss term of one step (the weighted total and each unweighted term).
+struct StepLog {
+  std::int64_t step = 0, epoch = 0;
+  double lr = 0;
+  double loss = 0, reconstruction = 0, geometric = 0, smoothness = 0, translation = 0, height = 0;
+  double height_prior = 0;
+  std::int64_t instances = 0;  ///< instances in the re-arranged Obj-PoseNet batch
+  double seconds = 0;          ///< wall time of the step
+};
+
+struct TrainResult {
+  std::vector<StepLog> log;       ///< the steps run by this call
+  std::string checkpoint;         ///< the last checkpoint written
+  bool stopped_on_nan = false;
+  bool evaluated = false;
+  EvalResult eval;
+  double seconds = 0;
+};
+
+/// Trains; see TrainConfig. Throws std::invalid_argument on bad configuration or data, and
+/// std::runtime_error when resuming from a missing or incompatible checkpoint.
+TrainResult train(const TrainConfig& config);
+
+struct EvalConfig {
+  DataConfig data;
+  std::string checkpoint;  ///< a checkpoint.pt written by train
+  std::string json;        ///< where to write the result as JSON; empty: nowhere
+  int threads = 0;
+};
+
+/// Evaluates a checkpoint's DepthNet on the held-out frames (paper Table 1/2 metrics).
+EvalResult evaluate(const EvalConfig& config);
+
+struct InferConfig {
+  std::string checkpoint;
+  std::vector<std::string> images;  ///< PNG or JPEG files
+  std::string out_dir = ".";        ///< writes NAME_depth.png (colour map) and NAME_depth.npy
+  int threads = 0;
+};
+
+/// Predicts depth for each image (resized to the network size, the depth resized back).
+/// Returns the paths written.
+std::vector<std::string> infer(const InferConfig& config);
+
+struct AblationConfig {
+  TrainConfig base;                 ///< budget, data and options shared by every configuration
+  std::vector<Variant> variants = all_variants();
+};
+
+struct AblationRow {
+  Variant variant;
+  EvalResult eval;
+  double final_loss = 0;
+  double seconds = 0;
+};
+
+/// Trains each configuration with the same budget into base.out/NAME and evaluates it; writes
+/// base.out/ablation.json and prints the table. Returns the rows.
+std::vector<AblationRow> ablation(const AblationConfig& config);
+std::string format_ablation_table(const std::vector<AblationRow>& rows);
+
+}  // namespace insta_dm::train

@@ -1,0 +1,859 @@
+// examples/train/trainer.cpp: the training loop of the complete method (paper §3, §4.1), its
+// checkpoints, evaluation, inference and the Table 1 ablation. See api.hpp for the interface and
+// README.md in this folder for a tour.
+//
+// One step on a batch of three-frame samples (t-1, t, t+1), Fig. 7 of the paper:
+//   1. DepthNet on the three frames: D_{t-1}, D_t, D_{t+1}.
+//   2. Ego-PoseNet on the background-masked pairs (eq. 7, 8), both orders: P^0_{t->r}, P^0_{r->t}
+//      for r = t-1, t+1.
+//   3. Four directions s -> t: (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1). For each, stage A:
+//      the forward warp of I_s, D_s, M_s with P^0_{s->t} (eq. 9, 10), the intermediate frame.
+//   4. Obj-PoseNet on the instance pairs (M^k_t I_t, M^{fw,k} I^fw) of all four directions at once:
+//      the instance-wise mini-batch re-arrangement (only instances present in both images, in one
+//      batch of sum_b n_b instances), scattered back to (B, N, 6) per direction. Motions of the same
+//      temporal direction are averaged (Fig. 7): (t -> t-1 of the intermediate frame from t-1 with
+//      t+1 -> t of the one from t) and (t-1 -> t with t -> t+1).
+//   5. Stage B per direction (eq. 12-20): reconstruction, valid mask, D^diff, V.
+//   6. Loss (eq. 1): L_r and L_g averaged over the four directions, L_s over the three frames, L_t
+//      over the valid instances of all directions, L_h over the valid instances of the three frames.
+// Every differentiable library operation runs through ops.hpp's autograd functions; the pose and
+// depth networks get their gradients through the library's analytic backward passes.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <numeric>
+#include <sstream>
+#include <stdexcept>
+#include <thread>
+
+#include <unistd.h>
+
+#include <torch/torch.h>
+
+#include <insta_dm/io/kitti_vis.hpp>
+#include <insta_dm/io/npy.hpp>
+#include <insta_dm/parallel.hpp>
+
+#include "api.hpp"
+#include "data.hpp"
+#include "nets.hpp"
+#include "ops.hpp"
+
+namespace insta_dm::train {
+
+namespace fs = std::filesystem;
+using torch::Tensor;
+
+// ------------------------------------------------------------------------------------------------
+// Variants
+
+VariantFlags flags_of(Variant v) {
+  switch (v) {
+    case Variant::baseline: return {false, false, false};
+    case Variant::baseline_gc: return {false, true, false};
+    case Variant::inverse: return {true, false, false};
+    case Variant::inverse_gc: return {true, true, false};
+    case Variant::forward: return {true, false, true};
+    case Variant::full: return {true, true, true};
+  }
+  return {true, true, true};
+}
+
+const char* name_of(Variant v) {
+  switch (v) {
+    case Variant::baseline: return "baseline";
+    case Variant::baseline_gc: return "baseline+gc";
+    case Variant::inverse: return "inverse";
+    case Variant::inverse_gc: return "inverse+gc";
+    case Variant::forward: return "forward";
+    case Variant::full: return "full";
+  }
+  return "full";
+}
+
+std::vector<Variant> all_variants() {
+  return {Variant::baseline, Variant::baseline_gc, Variant::inverse, Variant::inverse_gc, Variant::forward, Variant::full};
+}
+
+Variant parse_variant(const std::string& name) {
+  for (Variant v : all_variants())
+    if (name == name_of(v)) return v;
+  throw std::invalid_argument("unknown variant '" + name +
+                              "': expected one of baseline, baseline+gc, inverse, inverse+gc, forward, full");
+}
+
+namespace {
+
+// ------------------------------------------------------------------------------------------------
+// The model: the three networks and the learnable height prior, one module so that one archive
+// holds every parameter and buffer.
+
+struct ModelImpl : torch::nn::Module {
+  ModelImpl(const std::string& disparity, double height_prior_init) {
+    depth = register_module("depth_net", DepthNet(disparity));
+    ego = register_module("ego_pose_net", PoseNet());
+    obj = register_module("obj_pose_net", PoseNet());
+    height_prior = register_parameter("height_prior", torch::full({}, static_cast<float>(height_prior_init)));
+  }
+  DepthNet depth{nullptr};
+  PoseNet ego{nullptr}, obj{nullptr};
+  Tensor height_prior;
+};
+TORCH_MODULE(Model);
+
+int resolve_threads(int n) {
+  if (n > 0) return n;
+  const unsigned h = std::thread::hardware_concurrency();
+  return h > 0 ? static_cast<int>(h) : 1;
+}
+
+void set_threads(int n) {
+  n = resolve_threads(n);
+  at::set_num_threads(n);
+  insta_dm::set_num_threads(n);
+}
+
+std::string join_path(const std::string& a, const std::string& b) { return (fs::path(a) / b).string(); }
+
+// ------------------------------------------------------------------------------------------------
+// Pictures
+
+/// Turbo colour map (Mikhailov's polynomial approximation) of x in [0, 1]: (3, H, W) from (H, W).
+Tensor turbo(const Tensor& x01) {
+  const Tensor x = x01.clamp(0, 1);
+  const auto poly = [&](double c0, double c1, double c2, double c3, double c4, double c5) {
+    return (c0 + x * (c1 + x * (c2 + x * (c3 + x * (c4 + x * c5))))).clamp(0, 1);
+  };
+  return torch::stack({poly(0.13572138, 4.61539260, -42.66032258, 132.13108234, -152.94239396, 59.28637943),
+                       poly(0.09140261, 2.19418839, 4.84296658, -14.18503333, 4.27729857, 2.82956604),
+                       poly(0.10667330, 12.64194608, -60.58204836, 110.36276771, -89.90310912, 27.34824973)});
+}
+
+/// Depth (H, W) as a colour map of its disparity, normalised by the 95th percentile (near = warm).
+Tensor depth_picture(const Tensor& depth) {
+  const Tensor disp = 1.0 / depth.clamp_min(1e-6);
+  const Tensor flat = std::get<0>(disp.flatten().sort());
+  const double hi = flat[static_cast<int64_t>(0.95 * double(flat.numel() - 1))].item<double>();
+  return turbo(disp / std::max(hi, 1e-12));
+}
+
+/// Instance masks (N, H, W) over a grey image (3, H, W): one colour per channel.
+Tensor mask_picture(const Tensor& image, const Tensor& masks) {
+  Tensor out = image.mean(0, true).repeat({3, 1, 1}) * 0.6;
+  static const float colours[8][3] = {{1, 0.2f, 0.2f}, {0.2f, 1, 0.2f}, {0.3f, 0.5f, 1}, {1, 1, 0.2f},
+                                      {1, 0.3f, 1},    {0.2f, 1, 1},    {1, 0.6f, 0.2f}, {0.6f, 0.3f, 1}};
+  for (int64_t k = 0; k < masks.size(0); ++k) {
+    const Tensor m = masks[k].unsqueeze(0) > 0.5;
+    const Tensor c = torch::tensor({colours[k % 8][0], colours[k % 8][1], colours[k % 8][2]}).view({3, 1, 1});
+    out = torch::where(m, 0.5 * out + 0.5 * c.expand_as(out), out);
+  }
+  return out;
+}
+
+void write_png(const std::string& path, const Tensor& chw) {
+  const Tensor c = chw.detach().to(torch::kFloat32).contiguous();
+  const TensorView<const float, 3> v(c.data_ptr<float>(), {c.size(0), c.size(1), c.size(2)});
+  io::write_image(path, v);
+}
+
+// ------------------------------------------------------------------------------------------------
+// One training step
+
+struct BatchTensors {
+  std::array<Tensor, 3> image, masks;
+  Tensor K;
+  int64_t instances = 0;
+};
+
+BatchTensors to_tensors(const Batch& b) {
+  BatchTensors t;
+  for (int f = 0; f < 3; ++f) {
+    t.image[f] = torch::from_blob(const_cast<float*>(b.image[f].data()), {b.B, 3, b.H, b.W}).clone();
+    t.masks[f] = b.N > 0 ? torch::from_blob(const_cast<float*>(b.masks[f].data()), {b.B, b.N, b.H, b.W}).clone()
+                         : torch::zeros({b.B, 0, b.H, b.W});
+  }
+  t.K = torch::from_blob(const_cast<float*>(b.K.data()), {b.B, 3, 3}).clone();
+  t.instances = b.instances;
+  return t;
+}
+
+struct StepResult {
+  Tensor loss;
+  double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
+  int64_t obj_instances = 0;
+  // For pictures (first sample of the batch).
+  std::array<Tensor, 3> depth;
+  Tensor ego_only, reconstruction, intermediate, propagated, target_masks, valid, weight;
+};
+
+/// The directions (source frame, target frame): frames 0 = t-1, 1 = t, 2 = t+1.
+constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
+
+StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const VariantFlags& flags, bool pictures) {
+  const Options& opt = ops.options;
+  const auto& I = bt.image;
+  const auto& M = bt.masks;
+  const Tensor& K = bt.K;
+  const int64_t B = I[0].size(0), H = I[0].size(2), W = I[0].size(3), N = M[0].size(1);
+  const bool inst = flags.instances && N > 0;
+  StepResult r;
+
+  // 1. Depth of the three frames in one batch.
+  const Tensor D = model->depth->forward(torch::cat({I[0], I[1], I[2]}));
+  std::array<Tensor, 3> depth = {D.narrow(0, 0, B), D.narrow(0, B, B), D.narrow(0, 2 * B, B)};
+
+  // 2. Ego-motion of both pairs in both orders, one batch: P[f][g] = P^0_{f->g}.
+  std::array<Tensor, 3> norm = {normalize_image(I[0]), normalize_image(I[1]), normalize_image(I[2])};
+  std::array<Tensor, 2> bg;  // pair p: (r = 0 or 2, t = 1)
+  for (int p = 0; p < 2; ++p) bg[p] = inst ? background_mask(M[2 * p], M[1]) : torch::ones({B, 1, H, W});
+  std::vector<Tensor> ego_a, ego_b;
+  for (int p = 0; p < 2; ++p) {
+    const Tensor t = norm[1] * bg[p], rr = norm[2 * p] * bg[p];
+    ego_a.insert(ego_a.end(), {t, rr});
+    ego_b.insert(ego_b.end(), {rr, t});
+  }
+  const Tensor ego_all = model->ego->forward(torch::cat(ego_a), torch::cat(ego_b));
+  Tensor P[3][3];
+  P[1][0] = ego_all.narrow(0, 0, B);
+  P[0][1] = ego_all.narrow(0, B, B);
+  P[1][2] = ego_all.narrow(0, 2 * B, B);
+  P[2][1] = ego_all.narrow(0, 3 * B, B);
+
+  // 3. Stage A and the Obj-PoseNet inputs of the four directions.
+  std::array<Tensor, 4> w_image, w_depth, w_masks, obj_valid, obj_pose;
+  std::vector<Tensor> obj_t, obj_s;
+  for (int d = 0; d < 4; ++d) {
+    const int s = kDirections[d][0], t = kDirections[d][1];
+    if (inst && flags.forward_objects) {
+      const ForwardWarped fw = forward_warp(ops, I[s], depth[s], P[s][t], K, M[s]);
+      w_image[d] = fw.image;
+      w_depth[d] = fw.depth;
+      w_masks[d] = fw.masks;
+    } else {
+      w_image[d] = I[s];
+      w_depth[d] = depth[s];
+      w_masks[d] = M[s];
+    }
+    obj_pose[d] = torch::zeros({B, N, 6});
+    if (!inst) continue;
+    obj_valid[d] = (M[t].sum({2, 3}) > 0.5).logical_and(w_masks[d].sum({2, 3}) > 0.5);  // (B, N)
+    const Tensor tgt = norm[t].unsqueeze(1) * M[t].unsqueeze(2);                          // (B, N, 3, H, W)
+    const Tensor src = normalize_image(w_image[d]).unsqueeze(1) * w_masks[d].unsqueeze(2);
+    obj_t.push_back(tgt.index({obj_valid[d]}));
+    obj_s.push_back(src.index({obj_valid[d]}));
+  }
+
+  // 4. The instance-wise mini-batch re-arrangement: every valid instance of every direction in one
+  //    Obj-PoseNet batch, then back to (B, N, 6) per direction.
+  if (inst) {
+    const Tensor all_t = torch::cat(obj_t), all_s = torch::cat(obj_s);
+    r.obj_instances = all_t.size(0);
+    if (r.obj_instances > 0) {
+      const Tensor pred = model->obj->forward(all_t, all_s);  // P^k_{t->fw}
+      int64_t at = 0;
+      for (int d = 0; d < 4; ++d) {
+        const int64_t n = obj_t[static_cast<std::size_t>(d)].size(0);
+        if (n > 0) obj_pose[d] = torch::zeros({B, N, 6}).index_put({obj_valid[d]}, pred.narrow(0, at, n));
+        at += n;
+      }
+      if (flags.forward_objects) {
+        // Same temporal direction: (0: t -> t-1, 3: t+1 -> t) and (1: t-1 -> t, 2: t -> t+1).
+        for (const auto& pr : {std::array<int, 2>{0, 3}, std::array<int, 2>{1, 2}}) {
+          const Tensor both = obj_valid[pr[0]].logical_and(obj_valid[pr[1]]).unsqueeze(-1);
+          const Tensor avg = 0.5 * (obj_pose[pr[0]] + obj_pose[pr[1]]);
+          obj_pose[pr[0]] = torch::where(both, avg, obj_pose[pr[0]]);
+          obj_pose[pr[1]] = torch::where(both, avg, obj_pose[pr[1]]);
+        }
+      }
+    }
+  }
+
+  // 5-6. Stage B and the losses.
+  const LossWeights& w = opt.weights;
+  Tensor L_r = torch::zeros({}), L_g = torch::zeros({}), L_t = torch::zeros({}), L_s = torch::zeros({}),
+         L_h = torch::zeros({});
+  int64_t t_count = 0;
+  for (int d = 0; d < 4; ++d) {
+    const int s = kDirections[d][0], t = kDirections[d][1];
+    const Tensor& bgd = bg[s == 1 ? (t == 0 ? 0 : 1) : (s == 0 ? 0 : 1)];
+    const Reconstructed rec = instance_reconstruction(ops, I[s], depth[s], depth[t], bgd, P[t][s], w_image[d],
+                                                      w_depth[d], w_masks[d], obj_pose[d], K);
+    const Tensor weight = flags.geometric ? rec.weight : rec.valid;
+    L_r = L_r + reconstruction_loss(ops, I[t], rec.image, weight, rec.valid);
+    if (flags.geometric && w.geometric != 0) L_g = L_g + geometric_loss(ops, rec.inconsistency, rec.valid);
+    if (inst && w.translation != 0) {
+      int64_t n = 0;
+      // t^k of eq. 24 is the translation of the object's motion from the intermediate frame to the
+      // target, t_p = mean X_t - mean X_fw: for the inverse-warp pose P^k_{t->fw} that is -t.
+      const Tensor translation = -obj_pose[d].narrow(2, 0, 3);
+      L_t = L_t + translation_loss(ops, translation, depth[t], M[t], w_depth[d], w_masks[d], K, &n);
+      t_count += n;
+    }
+    if (pictures && d == 0) {
+      r.reconstruction = rec.image[0].detach();
+      r.ego_only = inverse_warp_image(ops, I[s], depth[t], P[t][s], K)[0];
+      r.intermediate = w_image[d][0].detach();
+      r.propagated = rec.propagated[0].detach();
+      r.valid = rec.valid[0].detach();
+      r.weight = rec.weight[0].detach();
+    }
+  }
+  L_r = L_r / 4.0;
+  L_g = L_g / 4.0;
+  if (t_count > 0) L_t = L_t / static_cast<double>(t_count);
+  for (int f = 0; f < 3; ++f) L_s = L_s + smoothness_loss(ops, depth[f], I[f]) / 3.0;
+  if (inst && w.height != 0) {
+    std::array<Tensor, 3> terms;
+    std::array<int64_t, 3> counts{};
+    int64_t total = 0;
+    for (int f = 0; f < 3; ++f) {
+      terms[f] = height_loss(ops, depth[f], M[f], K, model->height_prior, &counts[f]);
+      total += counts[f];
+    }
+    for (int f = 0; f < 3; ++f)
+      if (counts[f] > 0) L_h = L_h + terms[f] * (static_cast<double>(counts[f]) / static_cast<double>(total));
+  }
+  r.loss = w.reconstruction * L_r + w.geometric * L_g + w.smoothness * L_s + w.translation * L_t + w.height * L_h;
+  r.rec = L_r.item<double>();
+  r.geo = L_g.item<double>();
+  r.smooth = L_s.item<double>();
+  r.trans = L_t.item<double>();
+  r.height = L_h.item<double>();
+  if (pictures)
+    for (int f = 0; f < 3; ++f) r.depth[f] = depth[f][0][0].detach();
+  if (pictures) r.target_masks = M[1][0];
+  return r;
+}
+
+/// The picture of a step: 4 rows x 3 columns of H x W tiles (legend in README.md).
+void write_step_picture(const std::string& path, const BatchTensors& bt, const StepResult& r) {
+  const Tensor black = torch::zeros_like(bt.image[1][0]);
+  const Tensor target = bt.image[1][0];
+  const Tensor error = ((r.reconstruction - target).abs().mean(0) * r.valid[0].clamp(0, 1)) / 0.3;
+  const std::vector<std::vector<Tensor>> rows = {
+      {bt.image[0][0], target, bt.image[2][0]},
+      {depth_picture(r.depth[0]), depth_picture(r.depth[1]), depth_picture(r.depth[2])},
+      {r.ego_only, r.reconstruction, r.intermediate.defined() ? r.intermediate : black},
+      {mask_picture(target, r.propagated.size(0) > 0 ? r.propagated : r.target_masks),
+       r.weight.clamp(0, 1).repeat({3, 1, 1}), turbo(error)}};
+  std::vector<Tensor> lines;
+  for (const auto& row : rows) lines.push_back(torch::cat(row, 2));
+  write_png(path, torch::cat(lines, 1));
+}
+
+// ------------------------------------------------------------------------------------------------
+// Checkpoints
+
+struct TrainState {
+  int64_t step = 0;
+  Rng rng;
+  std::vector<int64_t> perm;
+  int64_t perm_pos = 0;
+};
+
+std::string model_signature(const TrainConfig& c) {
+  std::ostringstream os;
+  os << "width=" << c.data.width << " height=" << c.data.height << " disparity=" << c.disparity
+     << " variant=" << name_of(c.variant) << " mni=" << c.data.max_instances;
+  return os.str();
+}
+
+void save_checkpoint(const std::string& path, const TrainConfig& c, Model& model, torch::optim::Adam& optim,
+                     const TrainState& st) {
+  torch::serialize::OutputArchive ar, m, o;
+  model->save(m);
+  optim.save(o);
+  ar.write("model", m);
+  ar.write("optimizer", o);
+  ar.write("step", c10::IValue(st.step));
+  ar.write("rng", c10::IValue(static_cast<int64_t>(st.rng.state())));
+  ar.write("perm", torch::tensor(st.perm, torch::kInt64), true);
+  ar.write("perm_pos", c10::IValue(st.perm_pos));
+  ar.write("signature", c10::IValue(model_signature(c)));
+  ar.write("width", c10::IValue(c.data.width));
+  ar.write("height", c10::IValue(c.data.height));
+  ar.write("disparity", c10::IValue(c.disparity));
+  ar.write("torch_rng", at::detail::getDefaultCPUGenerator().get_state(), true);
+  const std::string tmp = path + ".tmp";
+  ar.save_to(tmp);
+  fs::rename(tmp, path);  // atomic on POSIX: a reader sees the old or the new file, never half of one
+}
+
+int64_t read_int(torch::serialize::InputArchive& ar, const char* key) {
+  c10::IValue v;
+  if (!ar.try_read(key, v) || !v.isInt()) throw std::runtime_error(std::string("checkpoint: missing '") + key + "'");
+  return v.toInt();
+}
+
+std::string read_string(torch::serialize::InputArchive& ar, const char* key) {
+  c10::IValue v;
+  if (!ar.try_read(key, v) || !v.isString()) throw std::runtime_error(std::string("checkpoint: missing '") + key + "'");
+  return v.toStringRef();
+}
+
+torch::serialize::InputArchive open_checkpoint(const std::string& path) {
+  if (!fs::is_regular_file(path)) throw std::invalid_argument("checkpoint '" + path + "' does not exist");
+  torch::serialize::InputArchive ar;
+  try {
+    ar.load_from(path);
+  } catch (const std::exception& e) {
+    throw std::invalid_argument("checkpoint '" + path + "' cannot be read: " + std::string(e.what()).substr(0, 300));
+  }
+  return ar;
+}
+
+TrainState load_checkpoint(const std::string& path, const TrainConfig& c, Model& model, torch::optim::Adam& optim) {
+  auto ar = open_checkpoint(path);
+  const std::string sig = read_string(ar, "signature");
+  if (sig != model_signature(c))
+    throw std::invalid_argument("checkpoint '" + path + "' was written by a run with " + sig + ", this run has " +
+                                model_signature(c));
+  torch::serialize::InputArchive m, o;
+  ar.read("model", m);
+  ar.read("optimizer", o);
+  model->load(m);
+  optim.load(o);
+  TrainState st;
+  st.step = read_int(ar, "step");
+  st.rng.set_state(static_cast<std::uint64_t>(read_int(ar, "rng")));
+  Tensor perm;
+  ar.read("perm", perm, true);
+  st.perm.assign(perm.data_ptr<int64_t>(), perm.data_ptr<int64_t>() + perm.numel());
+  st.perm_pos = read_int(ar, "perm_pos");
+  Tensor g;
+  ar.read("torch_rng", g, true);
+  at::detail::getDefaultCPUGenerator().set_state(g);
+  return st;
+}
+
+// ------------------------------------------------------------------------------------------------
+// Progress, CSV
+
+std::string format_seconds(double s) {
+  char buf[32];
+  if (s < 60)
+    std::snprintf(buf, sizeof buf, "%.0fs", s);
+  else if (s < 3600)
+    std::snprintf(buf, sizeof buf, "%dm%02ds", int(s) / 60, int(s) % 60);
+  else
+    std::snprintf(buf, sizeof buf, "%dh%02dm", int(s) / 3600, (int(s) % 3600) / 60);
+  return buf;
+}
+
+class Progress {
+ public:
+  Progress(int64_t first, int64_t total, bool enabled)
+      : first_(first), total_(total), enabled_(enabled), tty_(isatty(2) != 0), t0_(std::chrono::steady_clock::now()) {}
+  void update(const StepLog& s) {
+    if (!enabled_) return;
+    const int64_t done = s.step + 1;
+    const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
+    const double rate = el > 0 ? double(done - first_) / el : 0;
+    const double eta = rate > 0 ? double(total_ - done) / rate : 0;
+    const double frac = double(done) / double(std::max<int64_t>(total_, 1));
+    char line[320];
+    std::snprintf(line, sizeof line,
+                  "%lld/%lld loss %.4f | r %.4f g %.4f s %.4f t %.4f h %.4f | %.2f it/s ETA %s",
+                  static_cast<long long>(done), static_cast<long long>(total_), s.loss, s.reconstruction, s.geometric,
+                  s.smoothness, s.translation, s.height, rate, format_seconds(eta).c_str());
+    if (tty_) {
+      const int width = 24, fill = static_cast<int>(frac * width + 0.5);
+      std::fprintf(stderr, "\r[%s%s] %s  ", std::string(static_cast<std::size_t>(fill), '#').c_str(),
+                   std::string(static_cast<std::size_t>(width - fill), '.').c_str(), line);
+      if (done == total_) std::fputc('\n', stderr);
+    } else {
+      const int64_t every = std::max<int64_t>(1, total_ / 20);
+      if (done == total_ || done % every == 0 || done == first_ + 1) std::fprintf(stderr, "%s\n", line);
+    }
+    std::fflush(stderr);
+  }
+  void finish_line() {
+    if (enabled_ && tty_) std::fputc('\n', stderr);
+  }
+
+ private:
+  int64_t first_, total_;
+  bool enabled_, tty_;
+  std::chrono::steady_clock::time_point t0_;
+};
+
+const char* kCsvHeader = "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,obj_instances,seconds";
+
+void prepare_csv(const std::string& path, int64_t first_step) {
+  // Keeps the rows of the steps before first_step (a resumed run continues the same file).
+  std::vector<std::string> keep;
+  std::ifstream in(path);
+  std::string line;
+  if (in && std::getline(in, line) && line == kCsvHeader)
+    while (std::getline(in, line)) {
+      const long long s = std::atoll(line.c_str());
+      if (s < first_step) keep.push_back(line);
+    }
+  in.close();
+  std::ofstream out(path, std::ios::trunc);
+  out << kCsvHeader << "\n";
+  for (const auto& l : keep) out << l << "\n";
+}
+
+void append_csv(std::ofstream& f, const StepLog& s) {
+  char buf[400];
+  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%lld,%.4f\n",
+                static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
+                s.geometric, s.smoothness, s.translation, s.height, s.height_prior, static_cast<long long>(s.instances),
+                s.seconds);
+  f << buf;
+  f.flush();
+}
+
+void validate(const TrainConfig& c) {
+  const auto bad = [](const std::string& m) { throw std::invalid_argument(m); };
+  if (c.batch_size < 1) bad("--batch-size must be >= 1, got " + std::to_string(c.batch_size));
+  if (c.steps < 0) bad("--steps must be >= 0, got " + std::to_string(c.steps));
+  if (!(c.lr > 0) || !std::isfinite(c.lr)) bad("--lr must be positive, got " + std::to_string(c.lr));
+  if (!(c.beta1 >= 0 && c.beta1 < 1) || !(c.beta2 >= 0 && c.beta2 < 1)) bad("Adam betas must be in [0, 1)");
+  if (c.lr_decay_epochs < 0) bad("--lr-decay-epochs must be >= 0");
+  if (c.epoch_size < 0) bad("--epoch-size must be >= 0");
+  if (c.vis_every < 0 || c.checkpoint_every < 0) bad("--vis-every and --checkpoint-every must be >= 0");
+  if (c.out.empty()) bad("--out must not be empty");
+  const LossWeights& w = c.options.weights;
+  for (double v : {w.reconstruction, w.geometric, w.smoothness, w.translation, w.height})
+    if (!(v >= 0) || !std::isfinite(v)) bad("loss weights must be finite and >= 0");
+  if (c.disparity != "sigmoid" && c.disparity != "softplus")
+    bad("--disparity must be 'sigmoid' or 'softplus', got '" + c.disparity + "'");
+  if (c.data.max_instances < 1 && flags_of(c.variant).instances)
+    bad("variant '" + std::string(name_of(c.variant)) + "' uses instances: --mni must be >= 1");
+}
+
+bool all_finite(Model& model) {
+  for (const auto& p : model->parameters())
+    if (!torch::isfinite(p).all().item<bool>()) return false;
+  return true;
+}
+
+EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames) {
+  torch::NoGradGuard ng;
+  const bool was_training = model->is_training();
+  model->eval();
+  DepthEvaluator ev;
+  const std::size_t chunk = 8;
+  for (std::size_t i = 0; i < frames.size(); i += chunk) {
+    std::vector<Tensor> imgs;
+    const std::size_t n = std::min(chunk, frames.size() - i);
+    for (std::size_t j = 0; j < n; ++j) {
+      const auto& im = frames[i + j].image;
+      imgs.push_back(torch::from_blob(const_cast<float*>(im.data()), {3, im.shape()[1], im.shape()[2]}).clone());
+    }
+    const Tensor disp = model->depth->disparity(torch::stack(imgs));
+    for (std::size_t j = 0; j < n; ++j) {
+      const auto& fr = frames[i + j];
+      const int64_t H0 = fr.depth.shape()[0], W0 = fr.depth.shape()[1];
+      const Tensor d = torch::nn::functional::interpolate(
+          disp.narrow(0, static_cast<int64_t>(j), 1),
+          torch::nn::functional::InterpolateFuncOptions().size(std::vector<int64_t>{H0, W0}).mode(torch::kBilinear).align_corners(false));
+      const Tensor depth = (1.0 / d).contiguous();
+      ev.add(depth.data_ptr<float>(), fr.depth.data(), fr.object.data(), H0 * W0);
+    }
+  }
+  if (was_training) model->train();
+  return ev.result();
+}
+
+void write_text_file(const std::string& path, const std::string& text) {
+  std::ofstream f(path, std::ios::trunc);
+  if (!f) throw std::runtime_error("cannot write '" + path + "'");
+  f << text;
+}
+
+}  // namespace
+
+// ------------------------------------------------------------------------------------------------
+// train
+
+TrainResult train(const TrainConfig& config) {
+  validate(config);
+  const auto t_start = std::chrono::steady_clock::now();
+  set_threads(config.threads);
+  const VariantFlags flags = flags_of(config.variant);
+  TrainResult result;
+
+  DataConfig dc = config.data;
+  Dataset data(dc, flags.instances);
+  if (dc.verbose) std::fprintf(stderr, "== data: %s\n", data.describe().c_str());
+  fs::create_directories(config.out);
+  if (config.write_pictures) fs::create_directories(join_path(config.out, "pictures"));
+  const std::string ckpt = join_path(config.out, "checkpoint.pt");
+
+  torch::manual_seed(config.seed);
+  Model model(config.disparity, config.height_prior_init);
+  model->train();
+  std::vector<Tensor> net_params;
+  for (const auto& p : model->named_parameters())
+    if (p.key() != "height_prior") net_params.push_back(p.value());
+  std::vector<torch::optim::OptimizerParamGroup> groups;
+  groups.emplace_back(net_params,
+                      std::make_unique<torch::optim::AdamOptions>(torch::optim::AdamOptions(config.lr).betas({config.beta1, config.beta2})));
+  groups.emplace_back(std::vector<Tensor>{model->height_prior},
+                      std::make_unique<torch::optim::AdamOptions>(
+                          torch::optim::AdamOptions(config.lr * config.height_prior_lr_scale).betas({config.beta1, config.beta2})));
+  torch::optim::Adam optim(std::move(groups), torch::optim::AdamOptions(config.lr).betas({config.beta1, config.beta2}));
+
+  TrainState st;
+  st.rng = Rng(config.seed * 0x9E3779B97F4A7C15ull + 1);
+  if (config.resume) {
+    if (fs::is_regular_file(ckpt)) {
+      st = load_checkpoint(ckpt, config, model, optim);
+      result.checkpoint = ckpt;
+      if (dc.verbose) std::fprintf(stderr, "== resumed from %s at step %lld\n", ckpt.c_str(), static_cast<long long>(st.step));
+    } else if (dc.verbose) {
+      std::fprintf(stderr, "== --resume: no checkpoint at %s yet, starting from scratch\n", ckpt.c_str());
+    }
+  }
+
+  OpState ops;
+  ops.options = config.options;
+  const int64_t B = config.batch_size;
+  const int64_t epoch_size = config.epoch_size > 0 ? config.epoch_size : std::max<int64_t>(1, data.num_samples() / B);
+  const std::string csv_path = join_path(config.out, "log.csv");
+  prepare_csv(csv_path, st.step);
+  std::ofstream csv(csv_path, std::ios::app);
+  Progress progress(st.step, config.steps, config.progress);
+  if (dc.verbose)
+    std::fprintf(stderr, "== training '%s' %lldx%lld, batch %lld, steps %lld -> %lld (%lld per epoch), %d threads, log %s\n",
+                 name_of(config.variant), static_cast<long long>(dc.width), static_cast<long long>(dc.height),
+                 static_cast<long long>(B), static_cast<long long>(st.step), static_cast<long long>(config.steps),
+                 static_cast<long long>(epoch_size), at::get_num_threads(), csv_path.c_str());
+
+  const auto write_checkpoint = [&]() {
+    save_checkpoint(ckpt, config, model, optim, st);
+    result.checkpoint = ckpt;
+  };
+  BatchTensors last_batch;
+  StepResult last_pictures;
+  bool have_pictures = false;
+  while (st.step < config.steps) {
+    if (config.time_limit_s > 0 &&
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > config.time_limit_s) {
+      progress.finish_line();
+      if (dc.verbose) std::fprintf(stderr, "== time limit reached at step %lld\n", static_cast<long long>(st.step));
+      break;
+    }
+    const auto t0 = std::chrono::steady_clock::now();
+    // The next B samples of the shuffled order (reshuffled when used up).
+    std::vector<int64_t> ids;
+    while (static_cast<int64_t>(ids.size()) < B) {
+      if (st.perm_pos >= static_cast<int64_t>(st.perm.size())) {
+        st.perm.resize(static_cast<std::size_t>(data.num_samples()));
+        std::iota(st.perm.begin(), st.perm.end(), 0);
+        for (int64_t i = data.num_samples() - 1; i > 0; --i) std::swap(st.perm[i], st.perm[st.rng.below(i + 1)]);
+        st.perm_pos = 0;
+      }
+      ids.push_back(st.perm[static_cast<std::size_t>(st.perm_pos++)]);
+    }
+    const BatchTensors bt = to_tensors(data.batch(ids, st.rng));
+    const int64_t epoch = st.step / epoch_size;
+    const double lr = config.lr * (config.lr_decay_epochs > 0 ? std::pow(0.5, double(epoch / config.lr_decay_epochs)) : 1.0);
+    static_cast<torch::optim::AdamOptions&>(optim.param_groups()[0].options()).lr(lr);
+    static_cast<torch::optim::AdamOptions&>(optim.param_groups()[1].options()).lr(lr * config.height_prior_lr_scale);
+
+    const bool pictures = config.write_pictures && config.vis_every > 0 && (st.step + 1) % config.vis_every == 0;
+    optim.zero_grad();
+    StepResult r = run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
+    double loss = r.loss.item<double>();
+    if (st.step == config.inject_nan_at_step) loss = std::nan("");
+    StepLog log;
+    log.step = st.step;
+    log.epoch = epoch;
+    log.lr = lr;
+    log.loss = loss;
+    log.reconstruction = r.rec;
+    log.geometric = r.geo;
+    log.smoothness = r.smooth;
+    log.translation = r.trans;
+    log.height = r.height;
+    log.instances = r.obj_instances;
+    bool finite = std::isfinite(loss);
+    if (finite) {
+      r.loss.backward();
+      optim.step();
+      finite = all_finite(model);
+    }
+    if (!finite) {
+      progress.finish_line();
+      std::fprintf(stderr,
+                   "insta_dm_train: the loss became NaN/inf at step %lld (L_r %g, L_g %g, L_s %g, L_t %g, L_h %g); "
+                   "stopping. The last good checkpoint is %s. Try a smaller --lr.\n",
+                   static_cast<long long>(st.step), r.rec, r.geo, r.smooth, r.trans, r.height,
+                   result.checkpoint.empty() ? "(none written yet)" : result.checkpoint.c_str());
+      result.stopped_on_nan = true;
+      result.log.push_back(log);
+      append_csv(csv, log);
+      break;
+    }
+    log.height_prior = model->height_prior.item<double>();
+    log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    ++st.step;
+    result.log.push_back(log);
+    append_csv(csv, log);
+    progress.update(log);
+    if (pictures || st.step == config.steps) {
+      last_batch = bt;
+      last_pictures = r;
+      have_pictures = true;
+    }
+    if (pictures) {
+      char name[64];
+      std::snprintf(name, sizeof name, "step_%06lld.png", static_cast<long long>(st.step));
+      write_step_picture(join_path(join_path(config.out, "pictures"), name), bt, r);
+    }
+    if (config.checkpoint_every > 0 && st.step % config.checkpoint_every == 0) write_checkpoint();
+  }
+  if (!result.stopped_on_nan) {
+    write_checkpoint();
+    if (config.write_pictures && have_pictures)
+      write_step_picture(join_path(config.out, "pictures/last.png"), last_batch, last_pictures);
+    if (config.evaluate_at_end) {
+      const auto frames = data.eval_frames();
+      if (frames.empty()) {
+        if (dc.verbose) std::fprintf(stderr, "== no held-out frames with ground-truth depth: no evaluation\n");
+      } else {
+        result.eval = evaluate_model(model, frames);
+        result.evaluated = true;
+        write_text_file(join_path(config.out, "eval.json"), eval_json(result.eval) + "\n");
+        const std::string table = format_metrics_table(result.eval);
+        write_text_file(join_path(config.out, "eval.txt"), table);
+        if (dc.verbose)
+          std::fprintf(stderr, "== evaluation on %lld held-out frames (median scaling, 80 m cap):\n%s",
+                       static_cast<long long>(frames.size()), table.c_str());
+      }
+    }
+  }
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  return result;
+}
+
+// ------------------------------------------------------------------------------------------------
+// evaluate, infer
+
+namespace {
+
+struct LoadedModel {
+  Model model{nullptr};
+  int64_t width = 0, height = 0;
+};
+
+LoadedModel load_model(const std::string& path) {
+  auto ar = open_checkpoint(path);
+  LoadedModel lm;
+  lm.width = read_int(ar, "width");
+  lm.height = read_int(ar, "height");
+  lm.model = Model(read_string(ar, "disparity"), 0.02);
+  torch::serialize::InputArchive m;
+  ar.read("model", m);
+  lm.model->load(m);
+  lm.model->eval();
+  return lm;
+}
+
+}  // namespace
+
+EvalResult evaluate(const EvalConfig& config) {
+  set_threads(config.threads);
+  LoadedModel lm = load_model(config.checkpoint);
+  DataConfig dc = config.data;
+  dc.width = lm.width;
+  dc.height = lm.height;
+  Dataset data(dc, false);
+  const auto frames = data.eval_frames();
+  if (frames.empty())
+    throw std::invalid_argument("'" + data.root() + "' has no held-out (val.txt) frames with ground-truth depth/*.npy");
+  const EvalResult r = evaluate_model(lm.model, frames);
+  if (!config.json.empty()) write_text_file(config.json, eval_json(r) + "\n");
+  return r;
+}
+
+std::vector<std::string> infer(const InferConfig& config) {
+  if (config.images.empty()) throw std::invalid_argument("infer: no input images given");
+  set_threads(config.threads);
+  LoadedModel lm = load_model(config.checkpoint);
+  fs::create_directories(config.out_dir);
+  std::vector<std::string> written;
+  torch::NoGradGuard ng;
+  for (const std::string& path : config.images) {
+    insta_dm::Tensor<float, 3> img;
+    try {
+      img = io::read_image(path);
+    } catch (const std::exception& e) {
+      throw std::invalid_argument(e.what());
+    }
+    const int64_t H0 = img.shape()[1], W0 = img.shape()[2];
+    const insta_dm::Tensor<float, 3> small = resize_bilinear(img, lm.height, lm.width);
+    const torch::Tensor x = torch::from_blob(const_cast<float*>(small.data()), {1, 3, lm.height, lm.width}).clone();
+    const torch::Tensor disp = torch::nn::functional::interpolate(
+        lm.model->depth->disparity(x),
+        torch::nn::functional::InterpolateFuncOptions().size(std::vector<int64_t>{H0, W0}).mode(torch::kBilinear).align_corners(false));
+    const torch::Tensor depth = (1.0 / disp[0][0]).contiguous();
+    const std::string stem = join_path(config.out_dir, fs::path(path).stem().string() + "_depth");
+    io::write_npy<float>(stem + ".npy", depth.data_ptr<float>(), {H0, W0});
+    write_png(stem + ".png", depth_picture(depth));
+    written.push_back(stem + ".png");
+    written.push_back(stem + ".npy");
+  }
+  return written;
+}
+
+// ------------------------------------------------------------------------------------------------
+// ablation
+
+std::string format_ablation_table(const std::vector<AblationRow>& rows) {
+  // The paper's Table 1 (KITTI Eigen split) beside ours, for orientation only.
+  static const double paper[6][3] = {{0.156, 0.142, 0.396}, {0.137, 0.124, 0.309}, {0.151, 0.138, 0.377},
+                                     {0.146, 0.131, 0.362}, {0.143, 0.133, 0.285}, {0.124, 0.119, 0.178}};
+  std::ostringstream os;
+  char buf[256];
+  std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %-22s | %-22s | %8s %7s\n", "config", "inst", "geo", "objects",
+                "AbsRel all / bg / obj", "paper (KITTI)", "loss", "time");
+  os << buf;
+  for (const auto& r : rows) {
+    const VariantFlags f = flags_of(r.variant);
+    const int i = static_cast<int>(r.variant);
+    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %6.3f %6.3f %6.3f   | %8.4f %6.0fs\n",
+                  name_of(r.variant), f.instances ? "yes" : "-", f.geometric ? "yes" : "-",
+                  f.instances ? (f.forward_objects ? "forward" : "inverse") : "-", r.eval.all.abs_rel,
+                  r.eval.background.abs_rel, r.eval.object.abs_rel, paper[i][0], paper[i][1], paper[i][2], r.final_loss,
+                  r.seconds);
+    os << buf;
+  }
+  return os.str();
+}
+
+std::vector<AblationRow> ablation(const AblationConfig& config) {
+  if (config.variants.empty()) throw std::invalid_argument("ablation: no variants given");
+  std::vector<AblationRow> rows;
+  std::string json = "[\n";
+  for (Variant v : config.variants) {
+    TrainConfig c = config.base;
+    c.variant = v;
+    c.out = join_path(config.base.out, name_of(v));
+    c.evaluate_at_end = true;
+    if (c.data.verbose) std::fprintf(stderr, "\n==== ablation: %s\n", name_of(v));
+    const TrainResult tr = train(c);
+    if (tr.stopped_on_nan) throw std::runtime_error(std::string("ablation: variant '") + name_of(v) + "' diverged (NaN)");
+    if (!tr.evaluated) throw std::invalid_argument("ablation: the data has no held-out frames with ground-truth depth");
+    AblationRow row{v, tr.eval, tr.log.empty() ? 0.0 : tr.log.back().loss, tr.seconds};
+    rows.push_back(row);
+    json += std::string(rows.size() > 1 ? ",\n" : "") + "  {\"variant\": \"" + name_of(v) + "\", \"eval\": " +
+            eval_json(tr.eval) + ", \"final_loss\": " + std::to_string(row.final_loss) + ", \"seconds\": " +
+            std::to_string(row.seconds) + "}";
+  }
+  json += "\n]\n";
+  fs::create_directories(config.base.out);
+  write_text_file(join_path(config.base.out, "ablation.json"), json);
+  write_text_file(join_path(config.base.out, "ablation.txt"), format_ablation_table(rows));
+  return rows;
+}
+
+}  // namespace insta_dm::train

@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Runs the whole test suite from a fresh Debian 12 machine or an existing checkout:
+#   1. installs the Debian packages it needs (skipped when all are present),
+#   2. CMake (Ninja) configure + build of tests, examples and benchmarks in build/,
+#   3. ctest: the Catch2 tests, the meson-list check, and the two consumer projects built against
+#      an installed copy in a temporary prefix (tests/consumers/run.sh),
+#   4. meson build in build-meson/ (without OpenMP, so the serial code path is tested too) and
+#      `meson test`.
+# A failing ctest does not stop the meson half; the exit status is non-zero if anything failed.
+# Environment: INSTA_DM_JOBS (parallel jobs, default nproc).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+source scripts/common.sh
+
+timings=()
+failed=()
+t_start=$SECONDS
+summary() {
+  printf '\n==== timings (wall, %ds in all)\n' $((SECONDS - t_start))
+  printf '  %s\n' "${timings[@]}"
+}
+trap summary EXIT
+
+# phase NAME COMMAND...: runs it, records its wall time; a build phase that fails stops the script.
+phase() {
+  local name="$1" t0=$SECONDS rc=0
+  shift
+  printf '\n==== %s\n' "$name"
+  "$@" || rc=$?
+  timings+=("$(printf '%-16s %4ds%s' "$name" $((SECONDS - t0)) "$([[ $rc -eq 0 ]] || echo '  FAILED')")")
+  return $rc
+}
+# test NAME COMMAND...: the same, but a failure is recorded and the script goes on.
+test_phase() { phase "$@" || failed+=("$1"); }
+
+meson_setup() {
+  local opts=(-Dopenmp=disabled -Doptimization=2 -Db_ndebug=false)
+  if [[ -f build-meson/meson-info/meson-info.json ]]; then
+    meson setup --reconfigure build-meson "${opts[@]}"
+  else
+    rm -rf build-meson
+    meson setup build-meson "${opts[@]}"
+  fi
+}
+
+phase "packages" insta_dm_ensure_packages
+phase "cmake configure" insta_dm_configure_cmake
+phase "cmake build" cmake --build build -j "$INSTA_DM_JOBS"
+test_phase "ctest" ctest --test-dir build --output-on-failure -j "$INSTA_DM_JOBS"
+phase "meson setup" meson_setup
+phase "meson compile" meson compile -C build-meson -j "$INSTA_DM_JOBS"
+test_phase "meson test" meson test -C build-meson --print-errorlogs --num-processes "$INSTA_DM_JOBS"
+
+if [[ ${#failed[@]} -gt 0 ]]; then
+  printf '\n==== FAILED: %s\n' "${failed[*]}"
+  exit 1
+fi
+printf '\n==== all tests passed\n'

@@ -1,0 +1,68 @@
+# The insta_dm_train command line end to end, at a tiny size: train, eval, infer, generate, and
+# the exit status 2 with a clear message for bad input.
+#   cmake -DTRAIN=path/to/insta_dm_train -DWORK=scratch/folder -P cli_test.cmake
+if(NOT TRAIN OR NOT WORK)
+  message(FATAL_ERROR "usage: cmake -DTRAIN=... -DWORK=... -P cli_test.cmake")
+endif()
+file(REMOVE_RECURSE ${WORK})
+file(MAKE_DIRECTORY ${WORK})
+set(common --size 64x32 --synthetic-scenes 2 --synthetic-frames 6 --synthetic-objects 3 --cache ${WORK}/cache
+    --threads 2)
+
+function(run expect_rc)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
+  if(NOT rc EQUAL expect_rc)
+    message(FATAL_ERROR "expected exit status ${expect_rc}, got ${rc} from:\n  ${ARGN}\nstdout:\n${out}\nstderr:\n${err}")
+  endif()
+  set(last_out "${out}" PARENT_SCOPE)
+  set(last_err "${err}" PARENT_SCOPE)
+endfunction()
+
+function(expect_file path)
+  if(NOT EXISTS ${path})
+    message(FATAL_ERROR "missing ${path}")
+  endif()
+endfunction()
+
+run(0 ${TRAIN} generate ${common})
+string(STRIP "${last_out}" dataset)
+expect_file(${dataset}/train.txt)
+
+run(0 ${TRAIN} train ${common} --steps 3 --batch-size 2 --vis-every 2 --out ${WORK}/run)
+foreach(f checkpoint.pt log.csv eval.json eval.txt pictures/step_000002.png pictures/last.png)
+  expect_file(${WORK}/run/${f})
+endforeach()
+if(NOT last_out MATCHES "AbsRel")
+  message(FATAL_ERROR "train printed no evaluation table:\n${last_out}")
+endif()
+file(STRINGS ${WORK}/run/log.csv rows)
+list(LENGTH rows n)
+if(NOT n EQUAL 4)
+  message(FATAL_ERROR "log.csv: expected a header and 3 rows, got ${n} lines")
+endif()
+
+run(0 ${TRAIN} train ${common} --steps 4 --batch-size 2 --out ${WORK}/run --resume --no-eval)
+file(STRINGS ${WORK}/run/log.csv rows)
+list(LENGTH rows n)
+if(NOT n EQUAL 5)
+  message(FATAL_ERROR "log.csv after --resume: expected a header and 4 rows, got ${n} lines")
+endif()
+
+run(0 ${TRAIN} eval ${common} --checkpoint ${WORK}/run/checkpoint.pt --json ${WORK}/eval.json)
+expect_file(${WORK}/eval.json)
+run(0 ${TRAIN} infer --checkpoint ${WORK}/run/checkpoint.pt ${dataset}/image/synth_0001/0000000.png --out ${WORK}/infer)
+expect_file(${WORK}/infer/0000000_depth.png)
+expect_file(${WORK}/infer/0000000_depth.npy)
+
+# Bad input: exit status 2 and a message naming the problem.
+run(2 ${TRAIN} train ${common} --size 10x10 --out ${WORK}/bad)
+if(NOT last_err MATCHES "size")
+  message(FATAL_ERROR "no clear message for a bad --size:\n${last_err}")
+endif()
+run(2 ${TRAIN} train --data ${WORK}/does-not-exist --out ${WORK}/bad)
+if(NOT last_err MATCHES "does-not-exist")
+  message(FATAL_ERROR "no clear message for a missing --data folder:\n${last_err}")
+endif()
+run(2 ${TRAIN} train ${common} --variant nonsense --out ${WORK}/bad)
+run(2 ${TRAIN} infer --checkpoint ${WORK}/missing.pt ${dataset}/image/synth_0001/0000000.png)
+message(STATUS "insta_dm_train command line: all checks passed")

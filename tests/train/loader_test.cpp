@@ -1,0 +1,312 @@
+// The KITTI-VIS loader of examples/train (data.hpp) on a tiny folder this test writes: boxes that
+// move by known amounts, exact flows, per-frame segmentation channels in a different order in every
+// frame (as an instance segmenter produces them), so that only the flow + IoU association can find
+// which channels are the same object.
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+
+#include <insta_dm/io/flo.hpp>
+#include <insta_dm/io/kitti_vis.hpp>
+#include <insta_dm/io/npy.hpp>
+
+#include "data.hpp"
+
+using namespace insta_dm;
+using namespace insta_dm::train;
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr Index kW = 48, kH = 32, kF = 5;
+
+struct Box {
+  Index x0, y0, w, h, dx;  // left, top, size, motion in x per frame
+  Index first, last;       // frames in which it exists
+};
+
+// A: big, moving right; B: medium, moving left; C: tiny, static; D: only in frames 0 and 1.
+const std::array<Box, 4> kBoxes = {{{4, 12, 12, 8, 2, 0, kF - 1},
+                                    {30, 3, 8, 6, -1, 0, kF - 1},
+                                    {42, 26, 2, 2, 0, 0, kF - 1},
+                                    {20, 26, 4, 3, 0, 0, 1}}};
+
+bool inside(const Box& b, Index t, Index x, Index y) {
+  const Index x0 = b.x0 + b.dx * t;
+  return t >= b.first && t <= b.last && x >= x0 && x < x0 + b.w && y >= b.y0 && y < b.y0 + b.h;
+}
+
+/// Which box is at (x, y) in frame t (-1: background); earlier boxes are in front.
+int box_at(Index t, Index x, Index y) {
+  for (int k = 0; k < 4; ++k)
+    if (inside(kBoxes[static_cast<std::size_t>(k)], t, x, y)) return k;
+  return -1;
+}
+
+/// The segmentation channel (1-based id) of box k in frame t: a different order in every frame.
+int channel_of(int k, Index t) { return 1 + static_cast<int>((k + 3 * t) % 4); }
+
+Eigen::Matrix3d test_K() {
+  Eigen::Matrix3d K;
+  K << 40, 0, 23.5, 0, 40, 15.5, 0, 0, 1;
+  return K;
+}
+
+void write_scene(const io::KittiVisLayout& layout, const std::string& name, bool with_depth) {
+  layout.create_scene_dirs(name);
+  io::write_intrinsics(layout.intrinsics_path(name), test_K());
+  for (Index t = 0; t < kF; ++t) {
+    Tensor<float, 3> img({3, kH, kW});
+    Tensor<std::int32_t, 2> ids({kH, kW});
+    Tensor<float, 2> depth({kH, kW});
+    for (Index y = 0; y < kH; ++y)
+      for (Index x = 0; x < kW; ++x) {
+        const int k = box_at(t, x, y);
+        for (Index c = 0; c < 3; ++c)
+          img(c, y, x) = k < 0 ? 0.2f + 0.01f * float((x * 7 + y * 3 + c) % 50) : 0.3f + 0.15f * float(k) + 0.05f * float(c);
+        ids(y, x) = k < 0 ? 0 : channel_of(k, t);
+        depth(y, x) = k < 0 ? 30.0f : 10.0f + float(k);
+      }
+    io::write_image(layout.image_path(name, t), img);
+    io::write_segmentation(layout.segmentation_path(name, t), ids.cview(), 4);
+    if (with_depth) io::write_npy(layout.depth_path(name, t), depth);
+    if (t + 1 < kF) {
+      Tensor<float, 3> ff({2, kH, kW}), fb({2, kH, kW});
+      for (Index y = 0; y < kH; ++y)
+        for (Index x = 0; x < kW; ++x) {
+          const int a = box_at(t, x, y), b = box_at(t + 1, x, y);
+          ff(0, y, x) = a < 0 ? 0.0f : float(kBoxes[static_cast<std::size_t>(a)].dx);
+          fb(0, y, x) = b < 0 ? 0.0f : -float(kBoxes[static_cast<std::size_t>(b)].dx);
+        }
+      io::write_flo(layout.flow_forward_path(name, t), ff);
+      io::write_flo(layout.flow_backward_path(name, t), fb);
+    }
+  }
+}
+
+std::string write_dataset(const std::string& tag) {
+  const std::string root = (fs::temp_directory_path() / ("insta_dm_loader_test_" + tag)).string();
+  fs::remove_all(root);
+  const io::KittiVisLayout layout(root);
+  write_scene(layout, "seq_a", false);
+  write_scene(layout, "seq_b", true);
+  io::write_scene_list(layout.split_path("train"), {"seq_a"});
+  io::write_scene_list(layout.split_path("val"), {"seq_b"});
+  return root;
+}
+
+DataConfig config_for(const std::string& root) {
+  DataConfig c;
+  c.data = root;
+  c.width = kW;
+  c.height = kH;
+  c.max_instances = 3;
+  c.augment = false;
+  c.verbose = false;
+  return c;
+}
+
+double mask_sum(const std::vector<float>& m, Index b, Index k, Index N) {
+  double s = 0;
+  for (Index i = 0; i < kH * kW; ++i) s += m[static_cast<std::size_t>((b * N + k) * kH * kW + i)];
+  return s;
+}
+
+}  // namespace
+
+TEST_CASE("loader: flow + IoU association recovers the objects behind permuted channels", "[loader]") {
+  const std::string root = write_dataset("assoc");
+  Dataset data(config_for(root));
+  REQUIRE(data.num_samples() == kF - 2);  // t = 1, 2, 3
+  for (Index i = 0; i < data.num_samples(); ++i) {
+    const Index t = i + 1;
+    const Association& as = data.association(i);
+    // A (96 px), B (48 px), C (4 px) are matched in both neighbours, sorted by size; D exists only
+    // in frames 0 and 1, so never in all three frames of a sample.
+    REQUIRE(as.size() == 3);
+    for (int k = 0; k < 3; ++k)
+      for (int f = 0; f < 3; ++f)
+        CHECK(as.channel[static_cast<std::size_t>(f)][static_cast<std::size_t>(k)] == channel_of(k, t - 1 + f) - 1);
+  }
+  // mni caps the count, keeping the largest.
+  DataConfig c2 = config_for(root);
+  c2.max_instances = 2;
+  Dataset data2(c2);
+  CHECK(data2.association(0).size() == 2);
+  CHECK(data2.association(0).channel[1][0] == channel_of(0, 1) - 1);
+  // Without flows ("ids"), the permuted channels do not line up: only C's channel happens to...
+  DataConfig c3 = config_for(root);
+  c3.association = "ids";
+  Dataset data3(c3);
+  for (Index i = 0; i < data3.num_samples(); ++i)
+    for (const auto& ch : data3.association(i).channel) CHECK(ch.size() == data3.association(i).channel[1].size());
+}
+
+TEST_CASE("loader: batches hold the same object in channel k of all three frames", "[loader]") {
+  const std::string root = write_dataset("batch");
+  Dataset data(config_for(root));
+  Rng rng(1);
+  const Batch b = data.batch({0, 2}, rng);
+  CHECK(b.B == 2);
+  CHECK(b.N == 3);
+  CHECK(b.H == kH);
+  CHECK(b.W == kW);
+  CHECK(b.instances == 6);
+  for (Index s = 0; s < 2; ++s)
+    for (int f = 0; f < 3; ++f) {
+      CHECK(mask_sum(b.masks[static_cast<std::size_t>(f)], s, 0, 3) == 96);  // A
+      CHECK(mask_sum(b.masks[static_cast<std::size_t>(f)], s, 1, 3) == 48);  // B
+      CHECK(mask_sum(b.masks[static_cast<std::size_t>(f)], s, 2, 3) == 4);   // C
+    }
+  // A's left edge in sample 1 (t = 3), frame t+1 = 4: x0 = 4 + 2 * 4 = 12.
+  const auto& m = b.masks[2];
+  const Index base = (1 * 3 + 0) * kH * kW;
+  CHECK(m[static_cast<std::size_t>(base + 14 * kW + 12)] == 1.0f);
+  CHECK(m[static_cast<std::size_t>(base + 14 * kW + 11)] == 0.0f);
+  // K unchanged without augmentation.
+  CHECK(b.K[0] == Approx(40));
+  CHECK(b.K[2] == Approx(23.5));
+  CHECK(b.K[5] == Approx(15.5));
+  for (float v : b.image[1]) CHECK((v >= 0.0f && v <= 1.0f));
+}
+
+TEST_CASE("loader: augmentation keeps masks binary and updates K consistently", "[loader]") {
+  const std::string root = write_dataset("augment");
+  DataConfig c = config_for(root);
+  c.augment = true;
+  Dataset data(c);
+  Rng rng(7);
+  int flipped = 0;
+  for (int trial = 0; trial < 12; ++trial) {
+    const Batch b = data.batch({1}, rng);
+    const double fx = b.K[0], cx = b.K[2], fy = b.K[4];
+    CHECK(fx >= 40 - 1e-4);
+    CHECK(fx <= 40 * 1.15 + 1e-3);
+    CHECK(fy >= 40 - 1e-4);
+    for (int f = 0; f < 3; ++f)
+      for (float v : b.masks[static_cast<std::size_t>(f)]) CHECK((v == 0.0f || v == 1.0f));
+    // The static tiny box C (channel 2) sits at x in [42, 44) of the original image, right of the
+    // principal point: after a flip it is left of it. Its centre column u must satisfy
+    // (u - cx) / fx ~ (43 - 23.5) / 40 in the original camera (sign flipped by the flip).
+    const auto& m = b.masks[1];
+    double su = 0, n = 0;
+    for (Index y = 0; y < kH; ++y)
+      for (Index x = 0; x < kW; ++x)
+        if (m[static_cast<std::size_t>((0 * 3 + 2) * kH * kW + y * kW + x)] > 0.5f) {
+          su += double(x);
+          n += 1;
+        }
+    if (n == 0) continue;  // cropped away
+    const double ray = (su / n - cx) / fx, expected = (42.5 - 23.5) / 40;
+    if (ray < 0) ++flipped;
+    CHECK(std::abs(std::abs(ray) - expected) < 0.06);
+  }
+  CHECK(flipped > 0);
+}
+
+TEST_CASE("loader: held-out frames with depth and object masks", "[loader]") {
+  const std::string root = write_dataset("eval");
+  DataConfig c = config_for(root);
+  c.eval_frames = 3;
+  Dataset data(c);
+  const auto frames = data.eval_frames();
+  REQUIRE(frames.size() == 3);
+  for (const auto& e : frames) {
+    CHECK(e.image.shape()[1] == kH);
+    CHECK(e.depth.shape()[1] == kW);
+    double obj = 0;
+    for (Index i = 0; i < kH * kW; ++i) obj += e.object.data()[i];
+    CHECK(obj >= 96 + 48 + 4);
+  }
+}
+
+TEST_CASE("loader: flow consistency marks occluded and out-of-view pixels", "[loader]") {
+  Tensor<float, 3> f({2, 4, 6}), b({2, 4, 6});
+  for (Index y = 0; y < 4; ++y)
+    for (Index x = 0; x < 6; ++x) {
+      f(0, y, x) = 1;   // everything moves right by 1
+      b(0, y, x) = -1;  // and back
+    }
+  b(0, 2, 3) = 3;  // inconsistent where pixel (2, 2) lands
+  const auto m = flow_consistency_mask(f, b);
+  CHECK(m(0, 0) == 1.0f);
+  CHECK(m(2, 2) == 0.0f);  // inconsistent
+  CHECK(m(1, 5) == 0.0f);  // leaves the image
+  CHECK(m(1, 4) == 1.0f);
+}
+
+TEST_CASE("loader: resizing is centre-aligned", "[loader]") {
+  Tensor<float, 3> img({1, 2, 4});
+  for (Index x = 0; x < 4; ++x) img(0, 0, x) = img(0, 1, x) = float(x);
+  const auto up = resize_bilinear(img, 4, 8);
+  // x_src = (x + 0.5) / 2 - 0.5: x = 3 -> 1.25
+  CHECK(up(0, 1, 3) == Approx(1.25));
+  CHECK(up(0, 0, 0) == Approx(0.0));  // clamped at the border
+  const auto down = resize_bilinear(up, 2, 4);
+  CHECK(down(0, 0, 1) == Approx(1.0).margin(0.2));
+  const auto nn = resize_nearest(img, 2, 8);
+  CHECK(nn(0, 0, 2) == 1.0f);
+  CHECK(nn(0, 0, 7) == 3.0f);
+}
+
+TEST_CASE("loader: clear errors for bad folders and options", "[loader]") {
+  const std::string root = write_dataset("errors");
+  DataConfig c = config_for(root);
+  c.data = root + "/missing";
+  CHECK_THROWS_AS(Dataset(c), std::invalid_argument);
+  c = config_for(root);
+  c.association = "magic";
+  CHECK_THROWS_AS(Dataset(c), std::invalid_argument);
+  c = config_for(root);
+  c.max_instances = 99;
+  CHECK_THROWS_AS(Dataset(c), std::invalid_argument);
+  // No train.txt.
+  fs::remove(fs::path(root) / "train.txt");
+  try {
+    Dataset d(config_for(root));
+    FAIL("no exception");
+  } catch (const std::invalid_argument& e) {
+    CHECK(std::string(e.what()).find("train.txt") != std::string::npos);
+  }
+  // Flows of the wrong size.
+  const std::string root2 = write_dataset("errors2");
+  const io::KittiVisLayout layout(root2);
+  io::write_flo(layout.flow_forward_path("seq_a", 0), Tensor<float, 3>({2, 3, 3}));
+  Dataset d2(config_for(root2));
+  CHECK_THROWS_AS(d2.association(0), std::invalid_argument);
+  // Missing segmentation for a variant that needs instances; fine without instances.
+  const std::string root3 = write_dataset("errors3");
+  fs::remove_all(fs::path(root3) / "segmentation" / "seq_a");
+  CHECK_THROWS_AS(Dataset(config_for(root3), true), std::invalid_argument);
+  Dataset d3(config_for(root3), false);
+  Rng rng(0);
+  CHECK(d3.batch({0}, rng).N == 0);
+}
+
+TEST_CASE("loader: association helpers on their own", "[loader]") {
+  Tensor<float, 3> tgt({2, 4, 4}), ref({3, 4, 4}), flow({2, 4, 4});
+  Tensor<float, 2> ok({4, 4}, 1.0f);
+  for (Index y = 0; y < 2; ++y)
+    for (Index x = 0; x < 2; ++x) {
+      tgt(0, y, x) = 1;          // top-left
+      ref(2, y, x) = 1;          // same place, other channel
+      tgt(1, y + 2, x + 2) = 1;  // bottom-right
+      ref(0, y, x + 2) = 1;      // top-right: not overlapping
+    }
+  const auto m = match_instances(tgt, ref, flow, ok, 0.5);
+  REQUIRE(m.size() == 2);
+  CHECK(m[0] == 2);
+  CHECK(m[1] == -1);
+  const Association as = associate(tgt, {2, -1}, {1, 0}, 3);
+  CHECK(as.size() == 1);
+  CHECK(as.channel[0][0] == 2);
+  CHECK(as.channel[1][0] == 0);
+  CHECK(as.channel[2][0] == 1);
+  CHECK_THROWS_AS(match_instances(tgt, ref, flow, ok, 1.5), std::invalid_argument);
+  CHECK_THROWS_AS(associate(tgt, {0}, {0, 0}, 3), std::invalid_argument);
+}

@@ -1,0 +1,96 @@
+// The depth metrics of examples/train/metrics.hpp against values computed by hand.
+#include <cmath>
+#include <vector>
+
+#include <catch2/catch.hpp>
+
+#include "metrics.hpp"
+
+using namespace insta_dm::train;
+
+TEST_CASE("median of odd and even counts", "[metrics]") {
+  std::vector<double> a = {3, 1, 2};
+  CHECK(median(a) == 2.0);
+  std::vector<double> b = {4, 1, 3, 2};
+  CHECK(median(b) == 2.5);
+  std::vector<double> e;
+  CHECK_THROWS_AS(median(e), std::invalid_argument);
+}
+
+TEST_CASE("metrics of one image by hand: median scaling, the 80 m cap, subsets", "[metrics]") {
+  // gt 2, 4, 8 valid; 100 beyond the cap (ignored); 0 invalid (ignored).
+  // pred 1, 1, 4 -> scale median(gt) / median(pred) = 4 / 1 -> 4, 4, 16.
+  const std::vector<float> gt = {2, 4, 8, 100, 0};
+  const std::vector<float> pred = {1, 1, 4, 7, 3};
+  const std::vector<float> obj = {1, 0, 0, 0, 1};  // pixel 0 is an object pixel
+  DepthEvaluator ev;
+  const double scale = ev.add(pred.data(), gt.data(), obj.data(), 5);
+  CHECK(scale == Approx(4.0));
+  const EvalResult r = ev.result();
+  CHECK(r.images == 1);
+  // all: errors 2, 0, 8 at gt 2, 4, 8
+  CHECK(r.all.abs_rel == Approx((1.0 + 0.0 + 1.0) / 3));
+  CHECK(r.all.sq_rel == Approx((4.0 / 2 + 0 + 64.0 / 8) / 3));
+  CHECK(r.all.rmse == Approx(std::sqrt((4.0 + 0 + 64.0) / 3)));
+  CHECK(r.all.rmse_log == Approx(std::log(2.0) * std::sqrt(2.0 / 3.0)));
+  CHECK(r.all.a1 == Approx(1.0 / 3));
+  CHECK(r.all.a2 == Approx(1.0 / 3));
+  CHECK(r.all.a3 == Approx(1.0 / 3));  // ratio 2 > 1.25^3 = 1.953
+  CHECK(r.all.pixels == 3);
+  // object: pixel 0 only; background: pixels 1, 2
+  CHECK(r.object.abs_rel == Approx(1.0));
+  CHECK(r.object.pixels == 1);
+  CHECK(r.background.abs_rel == Approx(0.5));
+  CHECK(r.background.rmse == Approx(std::sqrt(64.0 / 2)));
+  CHECK(r.background.a1 == Approx(0.5));
+}
+
+TEST_CASE("metrics: predictions clamped to the cap after scaling; averaged per image", "[metrics]") {
+  DepthEvaluator ev;
+  // Image 1: perfect up to scale (pred = gt / 10): all errors 0.
+  const std::vector<float> gt1 = {10, 20, 30}, p1 = {1, 2, 3};
+  ev.add(p1.data(), gt1.data(), nullptr, 3);
+  // Image 2: gt 10, 10, 70; pred 1, 1, 16 -> scale 10 -> 10, 10, 160 -> clamped to 80.
+  const std::vector<float> gt2 = {10, 10, 70}, p2 = {1, 1, 16};
+  ev.add(p2.data(), gt2.data(), nullptr, 3);
+  const EvalResult r = ev.result();
+  CHECK(r.images == 2);
+  CHECK(r.all.images == 2);
+  const double abs_rel2 = (10.0 / 70) / 3;
+  CHECK(r.all.abs_rel == Approx(abs_rel2 / 2));
+  CHECK(r.all.rmse == Approx(std::sqrt(100.0 / 3) / 2));
+  CHECK(r.all.a1 == Approx(1.0));  // 80 / 70 = 1.14 < 1.25
+  // No mask given: everything is background, no object image.
+  CHECK(r.object.images == 0);
+  CHECK(r.object.abs_rel == 0.0);
+  CHECK(r.background.abs_rel == Approx(r.all.abs_rel));
+}
+
+TEST_CASE("metrics reject bad predictions and bad ranges", "[metrics]") {
+  DepthEvaluator ev;
+  const std::vector<float> gt = {5, 6}, bad = {1, std::nanf("")}, neg = {1, -1};
+  CHECK_THROWS_AS(ev.add(bad.data(), gt.data(), nullptr, 2), std::invalid_argument);
+  CHECK_THROWS_AS(ev.add(neg.data(), gt.data(), nullptr, 2), std::invalid_argument);
+  CHECK_THROWS_AS(ev.add(gt.data(), gt.data(), nullptr, 0), std::invalid_argument);
+  CHECK_THROWS_AS(DepthEvaluator(0, 80), std::invalid_argument);
+  CHECK_THROWS_AS(DepthEvaluator(1, 0.5), std::invalid_argument);
+  // An image without valid ground truth counts as an image but adds no pixels.
+  const std::vector<float> none = {0, 200};
+  ev.add(gt.data(), none.data(), nullptr, 2);
+  CHECK(ev.result().images == 1);
+  CHECK(ev.result().all.images == 0);
+}
+
+TEST_CASE("metrics JSON and table name every subset", "[metrics]") {
+  DepthEvaluator ev;
+  const std::vector<float> gt = {2, 4}, p = {2, 4}, m = {1, 0};
+  ev.add(p.data(), gt.data(), m.data(), 2);
+  const std::string j = eval_json(ev.result());
+  CHECK(j.find("\"all\"") != std::string::npos);
+  CHECK(j.find("\"background\"") != std::string::npos);
+  CHECK(j.find("\"object\"") != std::string::npos);
+  CHECK(j.find("\"abs_rel\": 0,") != std::string::npos);
+  const std::string t = format_metrics_table(ev.result());
+  CHECK(t.find("AbsRel") != std::string::npos);
+  CHECK(t.find("object") != std::string::npos);
+}

@@ -1,0 +1,173 @@
+// Smoke test of the training example (examples/train): a few steps of the complete method at a tiny
+// size on a tiny synthetic dataset. The loss decreases, checkpoints round-trip (the evaluation of
+// the reloaded checkpoint equals the one at the end of training), --resume gives exactly the losses
+// of an uninterrupted run, and a NaN loss stops the run keeping the last good checkpoint.
+#include <cmath>
+#include <filesystem>
+#include <numeric>
+#include <string>
+#include <vector>
+
+#include <catch2/catch.hpp>
+
+#include "api.hpp"
+
+using namespace insta_dm;
+using namespace insta_dm::train;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string work_dir() {
+  static const std::string dir = [] {
+    const fs::path p = fs::temp_directory_path() / "insta_dm_train_smoke";
+    fs::remove_all(p / "runs");
+    fs::create_directories(p);
+    return p.string();
+  }();
+  return dir;
+}
+
+TrainConfig tiny_config(const std::string& run) {
+  TrainConfig c;
+  c.data.cache = work_dir() + "/cache";
+  c.data.width = 64;
+  c.data.height = 32;
+  c.data.synthetic_scenes = 2;
+  c.data.synthetic_frames = 8;
+  c.data.synthetic_objects = 4;
+  c.data.eval_frames = 4;
+  c.data.verbose = false;
+  c.out = work_dir() + "/runs/" + run;
+  c.batch_size = 2;
+  c.steps = 6;
+  c.lr = 2e-4;
+  c.threads = 2;
+  c.vis_every = 3;
+  c.checkpoint_every = 3;
+  c.progress = false;
+  return c;
+}
+
+double mean(const std::vector<StepLog>& log, std::size_t first, std::size_t count) {
+  double s = 0;
+  for (std::size_t i = first; i < first + count; ++i) s += log[i].loss;
+  return s / double(count);
+}
+
+}  // namespace
+
+TEST_CASE("the complete method trains: finite terms, decreasing loss, pictures, evaluation", "[smoke]") {
+  TrainConfig c = tiny_config("decrease");
+  c.steps = 40;
+  c.lr = 5e-4;
+  c.data.augment = false;
+  c.vis_every = 20;
+  const TrainResult r = train(c);
+  REQUIRE(r.log.size() == 40);
+  CHECK_FALSE(r.stopped_on_nan);
+  for (const StepLog& s : r.log) {
+    CHECK(std::isfinite(s.loss));
+    CHECK(s.reconstruction > 0);
+    CHECK(s.smoothness >= 0);
+  }
+  // Instances reach Obj-PoseNet, L_g and L_t are active.
+  CHECK(std::accumulate(r.log.begin(), r.log.end(), std::int64_t(0),
+                        [](std::int64_t a, const StepLog& s) { return a + s.instances; }) > 0);
+  CHECK(r.log.back().geometric > 0);
+  const double first = mean(r.log, 0, 8), last = mean(r.log, 32, 8);
+  INFO("mean loss of steps 0-7: " << first << ", of steps 32-39: " << last);
+  CHECK(last < 0.9 * first);
+  CHECK(fs::is_regular_file(c.out + "/checkpoint.pt"));
+  CHECK(fs::is_regular_file(c.out + "/log.csv"));
+  CHECK(fs::is_regular_file(c.out + "/pictures/step_000020.png"));
+  CHECK(fs::is_regular_file(c.out + "/pictures/last.png"));
+  REQUIRE(r.evaluated);
+  CHECK(fs::is_regular_file(c.out + "/eval.json"));
+  CHECK(r.eval.all.images == 4);
+  CHECK(r.eval.all.abs_rel > 0);
+  CHECK(r.eval.all.abs_rel < 1);
+  // Round trip: the reloaded checkpoint evaluates exactly as the model at the end of training.
+  EvalConfig e;
+  e.data = c.data;
+  e.checkpoint = r.checkpoint;
+  e.threads = 2;
+  const EvalResult again = evaluate(e);
+  CHECK(again.all.abs_rel == r.eval.all.abs_rel);
+  CHECK(again.object.abs_rel == r.eval.object.abs_rel);
+  // Inference writes a depth map.
+  InferConfig ic;
+  ic.checkpoint = r.checkpoint;
+  ic.out_dir = c.out + "/infer";
+  ic.images = {c.out + "/pictures/last.png"};
+  ic.threads = 2;
+  CHECK(infer(ic).size() == 2);
+  CHECK(fs::is_regular_file(c.out + "/infer/last_depth.npy"));
+}
+
+TEST_CASE("--resume continues exactly: same losses as an uninterrupted run", "[smoke]") {
+  TrainConfig whole = tiny_config("whole");
+  const TrainResult a = train(whole);
+  REQUIRE(a.log.size() == 6);
+
+  TrainConfig part = tiny_config("part");
+  part.steps = 3;
+  part.evaluate_at_end = false;
+  const TrainResult b1 = train(part);
+  REQUIRE(b1.log.size() == 3);
+  for (int i = 0; i < 3; ++i) CHECK(b1.log[static_cast<std::size_t>(i)].loss == a.log[static_cast<std::size_t>(i)].loss);
+  part.steps = 6;
+  part.resume = true;
+  const TrainResult b2 = train(part);
+  REQUIRE(b2.log.size() == 3);
+  for (int i = 0; i < 3; ++i) {
+    CHECK(b2.log[static_cast<std::size_t>(i)].step == i + 3);
+    CHECK(b2.log[static_cast<std::size_t>(i)].loss == a.log[static_cast<std::size_t>(i + 3)].loss);
+  }
+  CHECK(b2.eval.all.abs_rel == a.eval.all.abs_rel);
+  // A checkpoint of another configuration is refused.
+  TrainConfig other = part;
+  other.data.max_instances = 2;
+  CHECK_THROWS_AS(train(other), std::invalid_argument);
+}
+
+TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke]") {
+  TrainConfig c = tiny_config("nan");
+  c.steps = 10;
+  c.checkpoint_every = 2;
+  c.inject_nan_at_step = 5;
+  const TrainResult r = train(c);
+  CHECK(r.stopped_on_nan);
+  CHECK(r.log.size() == 6);
+  CHECK(fs::is_regular_file(c.out + "/checkpoint.pt"));
+  // The checkpoint is the one of step 4: resuming (without the NaN) continues from there.
+  c.inject_nan_at_step = -1;
+  c.resume = true;
+  c.steps = 5;
+  c.evaluate_at_end = false;
+  const TrainResult again = train(c);
+  REQUIRE(again.log.size() == 1);
+  CHECK(again.log[0].step == 4);
+  CHECK(again.log[0].loss == r.log[4].loss);
+}
+
+TEST_CASE("every variant of Table 1 runs a step", "[smoke]") {
+  for (Variant v : all_variants()) {
+    TrainConfig c = tiny_config(std::string("variant_") + name_of(v));
+    c.variant = v;
+    c.steps = 1;
+    c.evaluate_at_end = false;
+    c.write_pictures = v == Variant::inverse;
+    const TrainResult r = train(c);
+    REQUIRE(r.log.size() == 1);
+    CHECK(std::isfinite(r.log[0].loss));
+    CHECK((r.log[0].geometric > 0) == flags_of(v).geometric);
+  }
+  CHECK_THROWS_AS(parse_variant("nope"), std::invalid_argument);
+  TrainConfig bad = tiny_config("bad");
+  bad.batch_size = 0;
+  CHECK_THROWS_AS(train(bad), std::invalid_argument);
+  bad = tiny_config("bad");
+  bad.data.width = 8;
+  CHECK_THROWS_AS(train(bad), std::invalid_argument);
+}
