@@ -9,7 +9,7 @@
 # at build time, next to the extension), so PYTHONPATH=<build>/python is all a user needs.
 # Needs Debian's pybind11-dev and python3-dev (and python3-numpy at run time; python3-torch for
 # insta_dm.torch, python3-pytest for the tests).
-option(INSTA_DM_BUILD_PYTHON "Build the pybind11 bindings (python/)" OFF)
+# (The option INSTA_DM_BUILD_PYTHON, default OFF, is declared in the top-level CMakeLists.txt.)
 
 # Debian's interpreter by default: the `python3` first on PATH may be another one (without numpy
 # or torch). Override with -DPython3_EXECUTABLE=...

@@ -31,6 +31,9 @@
 #include <algorithm>
 #include <array>
 #include <cstdint>
+#include <cstring>
+#include <initializer_list>
+#include <utility>
 #include <memory>
 #include <optional>
 #include <sstream>
@@ -41,6 +44,7 @@
 
 #include <insta_dm/forward_warp.hpp>
 #include <insta_dm/insta_dm.hpp>
+#include <insta_dm/instance_batch.hpp>
 #include <insta_dm/instance_synthesis.hpp>
 #include <insta_dm/inverse_warp.hpp>
 #include <insta_dm/losses.hpp>
@@ -394,6 +398,21 @@ std::array<Index, N> shape_or_empty(const TensorView<const T, N>& v) {
   return s;
 }
 
+/// Runs f (a library call, usually with the GIL released inside) and renames the library's argument
+/// names in its error message to the Python ones, e.g. {"'ref_map'", "'ref_depth'"}.
+template <class F>
+void renaming_errors(std::initializer_list<std::pair<const char*, const char*>> names, F&& f) {
+  try {
+    f();
+  } catch (const std::invalid_argument& e) {
+    std::string msg = e.what();
+    for (const auto& [from, to] : names)
+      for (std::size_t at = msg.find(from); at != std::string::npos; at = msg.find(from, at + std::strlen(to)))
+        msg.replace(at, std::strlen(from), to);
+    throw py::value_error(msg);
+  }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Small geometry: batched over a leading dimension or not.
 
@@ -659,10 +678,10 @@ py::tuple inverse_warp_py(py::object image, py::object depth, py::object pose, p
     const auto s = in.image.shape();
     Output<T, 4> warped(s), valid({s[0], 1, s[2], s[3]}), depth_out({s[0], 1, s[2], s[3]});
     Output<T, 4> sampled = maybe_output<T, 4>(in.ref_map.defined(), {s[0], in.ref_map.size(1), s[2], s[3]});
-    {
+    renaming_errors({{"'ref_map'", "'ref_depth'"}}, [&] {
       py::gil_scoped_release nogil;
       inverse_warp<T>(in, {warped.view, valid.view, depth_out.view, sampled.view}, opt);
-    }
+    });
     if (in.ref_map.defined()) return py::make_tuple(warped.array, valid.array, depth_out.array, sampled.array);
     return py::make_tuple(warped.array, valid.array, depth_out.array);
   });
@@ -690,10 +709,14 @@ py::tuple inverse_warp_backward_py(py::object image, py::object depth, py::objec
     Output<T, 4> gd = maybe_output<T, 4>(needs_depth, in.depth.shape());
     Output<T, 2> gp = maybe_output<T, 2>(needs_pose, in.pose.shape());
     Output<T, 4> gr = maybe_output<T, 4>(needs_ref_depth && in.ref_map.defined(), shape_or_empty(in.ref_map));
-    {
-      py::gil_scoped_release nogil;
-      inverse_warp_backward<T>(in, go, {gi.view, gd.view, gp.view, gr.view}, inverse_workspace<T>(), opt);
-    }
+    renaming_errors({{"'ref_map'", "'ref_depth'"}, {"'grad_out.warped'", "'grad_warped'"},
+                     {"'grad_out.computed_depth'", "'grad_computed_depth'"},
+                     {"'grad_out.sampled_ref'", "'grad_sampled_ref'"}},
+                    [&] {
+                      py::gil_scoped_release nogil;
+                      inverse_warp_backward<T>(in, go, {gi.view, gd.view, gp.view, gr.view}, inverse_workspace<T>(),
+                                               opt);
+                    });
     return py::make_tuple(gi.object(), gd.object(), gp.object(), gr.object());
   });
 }
@@ -787,10 +810,12 @@ py::tuple forward_warp_backward_py(py::object image, py::object depth, py::objec
     Output<T, 4> gi = maybe_output<T, 4>(needs_image, in.image.shape());
     Output<T, 4> gd = maybe_output<T, 4>(needs_depth, in.depth.shape());
     Output<T, 2> gp = maybe_output<T, 2>(needs_pose, in.pose.shape());
-    {
-      py::gil_scoped_release nogil;
-      forward_warp_backward<T>(in, out, go, {gi.view, gd.view, gp.view}, forward_workspace<T>(), opt);
-    }
+    renaming_errors({{"'depth (output)'", "'splat_depth'"}, {"'grad_out.warped'", "'grad_warped'"},
+                     {"'grad_out.depth'", "'grad_depth'"}},
+                    [&] {
+                      py::gil_scoped_release nogil;
+                      forward_warp_backward<T>(in, out, go, {gi.view, gd.view, gp.view}, forward_workspace<T>(), opt);
+                    });
     return py::make_tuple(gi.object(), gd.object(), gp.object());
   });
 }
@@ -990,6 +1015,109 @@ py::tuple instance_reconstruction_backward_py(py::object source_image, py::objec
     }
     return py::make_tuple(g_si.object(), g_sd.object(), g_td.object(), g_ep.object(), g_wi.object(), g_wd.object(),
                           g_op.object());
+  });
+}
+
+// ---------------------------------------------------------------------------------------------
+// The instance-wise mini-batch re-arrangement (§3.3)
+
+/// (B, N, ...) as (B, N, M) without a copy: the trailing extents must be collapsible.
+template <class T, class V>
+V collapse_trailing(const py::array& a, const char* fn, const char* name, Index lead) {
+  using E = std::remove_const_t<typename V::element_type>;
+  if (a.ndim() < lead)
+    value_error(fn, cat("argument '", name, "' must have at least ", lead, " dimensions, got shape ", shape_of(a)));
+  std::array<Index, V::rank> shape{}, strides{};
+  const auto itemsize = static_cast<py::ssize_t>(sizeof(E));
+  for (int d = 0; d < a.ndim(); ++d)
+    if (a.strides(d) % itemsize != 0)
+      value_error(fn, cat("argument '", name, "' has a stride of ", a.strides(d), " bytes in dimension ", d,
+                          ", not a multiple of its item size ", itemsize));
+  for (Index d = 0; d < lead; ++d) {
+    shape[d] = static_cast<Index>(a.shape(d));
+    strides[d] = static_cast<Index>(a.strides(d) / itemsize);
+  }
+  Index m = 1, stride = 1, expect = 0;
+  bool first = true;
+  for (py::ssize_t d = a.ndim() - 1; d >= lead; --d) {
+    const Index n = static_cast<Index>(a.shape(d));
+    m *= n;
+    if (n == 1 || m == 0) continue;
+    const Index s = static_cast<Index>(a.strides(d) / itemsize);
+    if (!first && s != expect)
+      value_error(fn, cat("argument '", name, "': its dimensions after the first ", lead,
+                          " must be collapsible into one (C-contiguous among themselves)"));
+    if (first) stride = s;
+    first = false;
+    expect = s * n;
+  }
+  shape[lead] = m;
+  strides[lead] = stride;
+  if (reinterpret_cast<std::uintptr_t>(a.data()) % alignof(E) != 0)
+    value_error(fn, cat("argument '", name, "' is not aligned to its item size"));
+  return V(static_cast<typename V::element_type*>(const_cast<void*>(a.data())), shape, strides);
+}
+
+std::vector<py::ssize_t> trailing_shape(const py::array& a, py::ssize_t from) {
+  std::vector<py::ssize_t> s;
+  for (py::ssize_t d = from; d < a.ndim(); ++d) s.push_back(a.shape(d));
+  return s;
+}
+
+py::tuple select_instances_py(py::object masks_1, py::object masks_2, Index max_per_image) {
+  constexpr const char* fn = "select_instances";
+  DType dt;
+  const py::array a1 = primary_array(fn, "masks_1", masks_1, dt);
+  const py::array a2 = float_array(fn, "masks_2", masks_2, dt);
+  return dispatch(dt, [&](auto tag) {
+    using T = decltype(tag);
+    const auto m1 = view<T, 4>(a1, fn, "masks_1", kBNHW), m2 = view<T, 4>(a2, fn, "masks_2", kBNHW);
+    Output<T, 4> o1({m1.size(0), std::max<Index>(max_per_image, 0), m1.size(2), m1.size(3)});
+    Output<T, 4> o2({m1.size(0), std::max<Index>(max_per_image, 0), m1.size(2), m1.size(3)});
+    InstanceBatch ib;
+    {
+      py::gil_scoped_release nogil;
+      ib = select_instances<T>(m1, m2, max_per_image, o1.view, o2.view);
+    }
+    return py::make_tuple(ib, o1.array, o2.array);
+  });
+}
+
+py::array gather_instances_py(const InstanceBatch& ib, py::object src) {
+  constexpr const char* fn = "gather_instances";
+  DType dt;
+  const py::array a = primary_array(fn, "src", src, dt);
+  return dispatch(dt, [&](auto tag) {
+    using T = decltype(tag);
+    const auto s = collapse_trailing<T, TensorView<const T, 3>>(a, fn, "src", 2);
+    std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(ib.total())};
+    for (auto e : trailing_shape(a, 2)) shape.push_back(e);
+    py::array_t<T> out(shape);
+    const TensorView<T, 2> d(out.mutable_data(), {ib.total(), s.size(2)});
+    {
+      py::gil_scoped_release nogil;
+      gather_instances<T>(ib, s, d);
+    }
+    return py::array(out);
+  });
+}
+
+py::array scatter_instances_py(const InstanceBatch& ib, py::object src) {
+  constexpr const char* fn = "scatter_instances";
+  DType dt;
+  const py::array a = primary_array(fn, "src", src, dt);
+  return dispatch(dt, [&](auto tag) {
+    using T = decltype(tag);
+    const auto s = collapse_trailing<T, TensorView<const T, 2>>(a, fn, "src", 1);
+    std::vector<py::ssize_t> shape{static_cast<py::ssize_t>(ib.batch), static_cast<py::ssize_t>(ib.slots)};
+    for (auto e : trailing_shape(a, 1)) shape.push_back(e);
+    py::array_t<T> out(shape);
+    const TensorView<T, 3> d(out.mutable_data(), {ib.batch, ib.slots, s.size(1)});
+    {
+      py::gil_scoped_release nogil;
+      scatter_instances<T>(ib, s, d);
+    }
+    return py::array(out);
   });
 }
 
@@ -1671,6 +1799,33 @@ PYBIND11_MODULE(_insta_dm, m) {
         "needs_object_pose"_a = true, "preset"_a = "paper", "options"_a = py::none(),
         "The analytic backward of instance_reconstruction -> (grad_source_image, grad_source_depth, "
         "grad_target_depth, grad_ego_pose, grad_warped_image, grad_warped_depth, grad_object_pose).");
+
+  // Instance-wise mini-batch re-arrangement
+  py::class_<InstanceBatch>(m, "InstanceBatch",
+                            "Where each re-arranged instance of a mini-batch lives in the (B, N) slot layout "
+                            "(paper §3.3); made by select_instances.")
+      .def_readonly("batch", &InstanceBatch::batch)
+      .def_readonly("slots", &InstanceBatch::slots)
+      .def_readonly("image", &InstanceBatch::image)
+      .def_readonly("slot", &InstanceBatch::slot)
+      .def_readonly("source", &InstanceBatch::source)
+      .def_readonly("pixels", &InstanceBatch::pixels)
+      .def_readonly("count", &InstanceBatch::count)
+      .def_property_readonly("total", &InstanceBatch::total)
+      .def("gradient_scale", &InstanceBatch::gradient_scale, "i"_a,
+           "1 / (pixels_i * total): the per-instance gradient normalisation of §3.3.")
+      .def("__len__", &InstanceBatch::total)
+      .def("__repr__", [](const InstanceBatch& ib) {
+        return cat("insta_dm.InstanceBatch(batch=", ib.batch, ", slots=", ib.slots, ", total=", ib.total(), ")");
+      });
+  m.def("select_instances", &select_instances_py, "masks_1"_a, "masks_2"_a, "max_per_image"_a,
+        "Keeps per image the at most max_per_image largest instances present in both frames: -> (InstanceBatch, "
+        "masks_1 (B, max_per_image, H, W), masks_2 (B, max_per_image, H, W)).");
+  m.def("gather_instances", &gather_instances_py, "batch"_a, "src"_a,
+        "Slot layout -> re-arranged: src (B, N, ...) -> (total, ...).");
+  m.def("scatter_instances", &scatter_instances_py, "batch"_a, "src"_a,
+        "Re-arranged -> slot layout (the adjoint of gather_instances): src (total, ...) -> (B, N, ...), empty "
+        "slots 0 (the identity motion for poses).");
 
   py::class_<PySynthesis>(m, "InstanceWiseSynthesis",
                           "The instance-wise synthesis of a pair in both directions (eq. 7-20): warp(), then "

@@ -229,31 +229,46 @@ TEST_CASE("photometric_error_backward matches finite differences in both forms",
 // D^diff and L_g
 
 TEST_CASE("depth inconsistency: known values, the mask, and non-positive depths", "[losses][geometric][known]") {
-  Tensor<double, 4> a({1, 1, 1, 6}), b({1, 1, 1, 6}), m({1, 1, 1, 6}, 1.0), out({1, 1, 1, 6});
-  const double va[6] = {3, 2, 0, 1, 0, 5}, vb[6] = {1, 2, 0, -1, 4, 7};
-  for (Index x = 0; x < 6; ++x) a(0, 0, 0, x) = va[x], b(0, 0, 0, x) = vb[x];
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  Tensor<double, 4> a({1, 1, 1, 9}), b({1, 1, 1, 9}), m({1, 1, 1, 9}, 1.0), out({1, 1, 1, 9});
+  const double va[9] = {3, 2, 0, 1, 0, 5, 3, -1, nan}, vb[9] = {1, 2, 0, -1, 4, 7, -1, -2, 1};
+  for (Index x = 0; x < 9; ++x) a(0, 0, 0, x) = va[x], b(0, 0, 0, x) = vb[x];
   m(0, 0, 0, 5) = 0.5;
   depth_inconsistency<double>(a.cview(), b.cview(), m.cview(), out.view());
-  CHECK(out(0, 0, 0, 0) == Approx(0.5));   // |3 - 1| / 4
-  CHECK(out(0, 0, 0, 1) == 0.0);           // equal depths
-  CHECK(std::isnan(out(0, 0, 0, 2)));      // 0 / 0 stays NaN ...
-  CHECK(out(0, 0, 0, 3) == 1.0);           // Da + Db = 0, Da != Db: inf, clamped to 1
-  CHECK(out(0, 0, 0, 4) == 1.0);           // one depth 0
+  CHECK(out(0, 0, 0, 0) == Approx(0.5));  // |3 - 1| / 4
+  CHECK(out(0, 0, 0, 1) == 0.0);          // equal depths
+  CHECK(out(0, 0, 0, 2) == 1.0);          // Da + Db = 0: maximally inconsistent ...
+  CHECK(out(0, 0, 0, 3) == 1.0);
+  CHECK(out(0, 0, 0, 4) == 1.0);          // one depth 0
   CHECK(out(0, 0, 0, 5) == Approx(0.5 * 2.0 / 12.0));
-  m(0, 0, 0, 2) = 0;  // ... unless masked out: 0, never NaN
+  CHECK(out(0, 0, 0, 6) == 1.0);          // mixed signs: |4| / 2, clamped at 1
+  CHECK(out(0, 0, 0, 7) == 1.0);          // Da + Db < 0
+  CHECK(std::isnan(out(0, 0, 0, 8)));     // NaN depth stays NaN ...
+  m(0, 0, 0, 8) = 0;                      // ... unless masked out: 0
   depth_inconsistency<double>(a.cview(), b.cview(), m.cview(), out.view());
-  CHECK(out(0, 0, 0, 2) == 0.0);
-  Tensor<double, 4> g({1, 1, 1, 6}, 1.0), ga({1, 1, 1, 6}), gb({1, 1, 1, 6});
+  CHECK(out(0, 0, 0, 8) == 0.0);
+  // The per-pixel convention of instance_synthesis.hpp, for the inputs both define alike.
+  for (Index x = 0; x < 8; ++x) {
+    if (x == 6) continue;  // mixed signs with a positive sum: the reference's clamp here
+    double da, db;
+    const double v = detail::depth_inconsistency_pixel(va[x], vb[x], &da, &db);
+    CHECK(v == (va[x] + vb[x] > 0 ? std::abs(va[x] - vb[x]) / (va[x] + vb[x]) : 1.0));
+  }
+  Tensor<double, 4> g({1, 1, 1, 9}, 1.0), ga({1, 1, 1, 9}), gb({1, 1, 1, 9});
   depth_inconsistency_backward<double>(a.cview(), b.cview(), m.cview(), g.cview(), ga.view(), gb.view());
   CHECK(ga(0, 0, 0, 0) == Approx(2.0 * 1 / 16));  // 2 Db / s^2
   CHECK(gb(0, 0, 0, 0) == Approx(-2.0 * 3 / 16));
   CHECK(ga(0, 0, 0, 1) == 0.0);  // sign(0) = 0
-  CHECK(ga(0, 0, 0, 2) == 0.0);  // masked out
-  CHECK(ga(0, 0, 0, 3) == 0.0);  // clamped
+  for (Index x : {2, 3, 6, 7, 8}) {  // s <= 0, clamped, masked out: no gradient
+    CHECK(ga(0, 0, 0, x) == 0.0);
+    CHECK(gb(0, 0, 0, x) == 0.0);
+  }
+  CHECK(ga(0, 0, 0, 4) == Approx(-2.0 * 4 / 16));  // at the bound q = 1 the gradient passes (a < b)
+  CHECK(ga(0, 0, 0, 5) == Approx(-0.5 * 2.0 * 7 / 144));
   // Without a mask: every pixel counts.
   depth_inconsistency<double>(a.cview(), b.cview(), {}, out.view());
   CHECK(out(0, 0, 0, 5) == Approx(2.0 / 12.0));
-  CHECK(std::isnan(out(0, 0, 0, 2)));
+  CHECK(std::isnan(out(0, 0, 0, 8)));
 }
 
 TEST_CASE("depth_inconsistency_backward matches finite differences", "[losses][geometric][derivative]") {

@@ -130,3 +130,12 @@ TEST_CASE("sampling reads through strides: a padded-row layout gives the same va
       CHECK(a[1] == b[1]);
     }
 }
+
+TEST_CASE("stencil floor is exact just below integers", "[sampling]") {
+  Tensor<float, 3> img({1, 2, 3});
+  for (Index x = 0; x < 3; ++x) img(0, 0, x) = float(x);
+  for (float x : {-3e-8f, 1.0f - 3e-8f, 2.0f - 1e-7f}) {
+    const auto s = bilinear_stencil<float>(x, 0.5f, 2, 3, 3, 1, Padding::zeros);
+    for (int i = 0; i < 4; ++i) CHECK(s.weight[i] >= 0.0f);  // no negative weight from a wrong floor
+  }
+}

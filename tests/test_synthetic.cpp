@@ -215,7 +215,6 @@ TEST_CASE("synthetic: bad inputs throw std::invalid_argument naming the argument
   Tensor<float, 3> wrong({3, 16, 31});
   CHECK_THROWS_WITH(render_frame<float>(s, 0, FrameOutputs<float>{wrong.view(), {}, {}, {}}),
                     Catch::Contains("argument 'image'") && Catch::Contains("(3, 16, 31)"));
-  Tensor<float, 3> flow({2, 16, 32});
   CHECK_THROWS_WITH(render_flow<float>(s, 0, 1, FlowOutputs<float>{{}, {}}), Catch::Contains("argument 'flow'"));
   RenderOptions ro;
   ro.supersampling = 0;

@@ -109,7 +109,7 @@ struct TrainResult {
 
 /// Trains; see TrainConfig. Throws std::invalid_argument on bad configuration or data, and
 /// std::runtime_error when resuming from a missing or incompatible checkpoint.
-TrainResult train(const TrainConfig& config);
+TrainResult train_model(const TrainConfig& config);
 
 struct EvalConfig {
   DataConfig data;

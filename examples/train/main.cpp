@@ -154,7 +154,7 @@ int main(int argc, char** argv) {
   try {
     if (train_cmd->parsed()) {
       finish_train_config(c);
-      const TrainResult r = train(c.train);
+      const TrainResult r = train_model(c.train);
       if (r.stopped_on_nan) return 3;
       if (r.evaluated) std::cout << format_metrics_table(r.eval);
       std::cout << "checkpoint: " << r.checkpoint << "\nlog: " << c.train.out << "/log.csv\npictures: " << c.train.out
@@ -195,7 +195,10 @@ int main(int argc, char** argv) {
     std::cerr << "insta_dm_train: error: " << e.what() << "\n";
     return 2;
   } catch (const std::exception& e) {
-    std::cerr << "insta_dm_train: " << e.what() << "\n";
+    std::string what = e.what();  // LibTorch errors carry a stack trace after the message
+    const std::size_t cut = what.find("\nException raised from");
+    if (cut != std::string::npos) what.resize(cut);
+    std::cerr << "insta_dm_train: " << what << "\n";
     return 1;
   }
   return 0;

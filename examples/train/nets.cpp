@@ -13,8 +13,10 @@ torch::nn::Conv2d conv(int64_t in, int64_t out, int64_t k, int64_t stride, int64
   return torch::nn::Conv2d(torch::nn::Conv2dOptions(in, out, k).stride(stride).padding(pad).bias(bias));
 }
 
-/// 3x3 convolution with reflection padding (the decoder's ConvBlock / Conv3x3).
-torch::Tensor conv3x3_reflect(const torch::nn::Conv2d& c, const torch::Tensor& x) {
+/// 3x3 convolution with reflection padding (the decoder's ConvBlock / Conv3x3); replication where
+/// a feature map is a single row or column (tiny inputs), which reflection cannot pad.
+torch::Tensor conv3x3_reflect(torch::nn::Conv2d c, const torch::Tensor& x) {
+  if (x.size(2) < 2 || x.size(3) < 2) return c->forward(F::pad(x, F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReplicate)));
   return c->forward(F::pad(x, F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReflect)));
 }
 
@@ -80,8 +82,8 @@ DepthNetImpl::DepthNetImpl(std::string disparity) : activation(std::move(dispari
     throw std::invalid_argument("DepthNet: disparity activation must be 'sigmoid' or 'softplus', got '" + activation + "'");
   encoder = register_module("encoder", ResNet18Encoder());
   const int64_t enc[5] = {64, 64, 128, 256, 512}, dec[5] = {16, 32, 64, 128, 256};
-  up0.resize(5);
-  up1.resize(5);
+  up0.resize(5, torch::nn::Conv2d(nullptr));
+  up1.resize(5, torch::nn::Conv2d(nullptr));
   for (int i = 4; i >= 0; --i) {
     const int64_t in0 = i == 4 ? enc[4] : dec[i + 1];
     up0[static_cast<std::size_t>(i)] = register_module("up0_" + std::to_string(i), conv(in0, dec[i], 3, 1, 0, true));

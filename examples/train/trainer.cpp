@@ -30,6 +30,7 @@
 #include <stdexcept>
 #include <thread>
 
+#include <malloc.h>
 #include <unistd.h>
 
 #include <torch/torch.h>
@@ -105,6 +106,18 @@ struct ModelImpl : torch::nn::Module {
 };
 TORCH_MODULE(Model);
 
+/// Freed memory stays in the heap for the next step instead of going back to the kernel: touching
+/// fresh pages costs ~15 us per 4 KiB here (DESIGN.md), which made up a third of a step.
+void keep_freed_memory() {
+  static const bool done = [] {
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);  // the largest value glibc accepts
+    mallopt(M_TRIM_THRESHOLD, 1 << 30);
+    mallopt(M_TOP_PAD, 64 << 20);
+    return true;
+  }();
+  (void)done;
+}
+
 int resolve_threads(int n) {
   if (n > 0) return n;
   const unsigned h = std::thread::hardware_concurrency();
@@ -112,6 +125,7 @@ int resolve_threads(int n) {
 }
 
 void set_threads(int n) {
+  keep_freed_memory();
   n = resolve_threads(n);
   at::set_num_threads(n);
   insta_dm::set_num_threads(n);
@@ -133,12 +147,13 @@ Tensor turbo(const Tensor& x01) {
                        poly(0.10667330, 12.64194608, -60.58204836, 110.36276771, -89.90310912, 27.34824973)});
 }
 
-/// Depth (H, W) as a colour map of its disparity, normalised by the 95th percentile (near = warm).
+/// Depth (H, W) as a colour map of its disparity between its 2nd and 98th percentiles (near = warm).
 Tensor depth_picture(const Tensor& depth) {
   const Tensor disp = 1.0 / depth.clamp_min(1e-6);
   const Tensor flat = std::get<0>(disp.flatten().sort());
-  const double hi = flat[static_cast<int64_t>(0.95 * double(flat.numel() - 1))].item<double>();
-  return turbo(disp / std::max(hi, 1e-12));
+  const double lo = flat[static_cast<int64_t>(0.02 * double(flat.numel() - 1))].item<double>();
+  const double hi = flat[static_cast<int64_t>(0.98 * double(flat.numel() - 1))].item<double>();
+  return turbo((disp - lo) / std::max(hi - lo, 1e-12 * std::max(1.0, hi)));
 }
 
 /// Instance masks (N, H, W) over a grey image (3, H, W): one colour per channel.
@@ -426,7 +441,8 @@ TrainState load_checkpoint(const std::string& path, const TrainConfig& c, Model&
   st.perm_pos = read_int(ar, "perm_pos");
   Tensor g;
   ar.read("torch_rng", g, true);
-  at::detail::getDefaultCPUGenerator().set_state(g);
+  at::Generator gen = at::detail::getDefaultCPUGenerator();  // a handle sharing the global state
+  gen.set_state(g);
   return st;
 }
 
@@ -573,7 +589,7 @@ void write_text_file(const std::string& path, const std::string& text) {
 // ------------------------------------------------------------------------------------------------
 // train
 
-TrainResult train(const TrainConfig& config) {
+TrainResult train_model(const TrainConfig& config) {
   validate(config);
   const auto t_start = std::chrono::steady_clock::now();
   set_threads(config.threads);
@@ -840,7 +856,7 @@ std::vector<AblationRow> ablation(const AblationConfig& config) {
     c.out = join_path(config.base.out, name_of(v));
     c.evaluate_at_end = true;
     if (c.data.verbose) std::fprintf(stderr, "\n==== ablation: %s\n", name_of(v));
-    const TrainResult tr = train(c);
+    const TrainResult tr = train_model(c);
     if (tr.stopped_on_nan) throw std::runtime_error(std::string("ablation: variant '") + name_of(v) + "' diverged (NaN)");
     if (!tr.evaluated) throw std::invalid_argument("ablation: the data has no held-out frames with ground-truth depth");
     AblationRow row{v, tr.eval, tr.log.empty() ? 0.0 : tr.log.back().loss, tr.seconds};

@@ -12,9 +12,19 @@
 #pragma once
 
 #include "camera.hpp"
+#include "instance_batch.hpp"
+#include "instance_synthesis.hpp"
+#include "io/flo.hpp"
+#include "io/npy.hpp"
+#include "losses.hpp"
+#include "masks.hpp"
+#include "objective.hpp"
 #include "options.hpp"
 #include "parallel.hpp"
 #include "sampling.hpp"
 #include "se3.hpp"
+#include "ssim.hpp"
+#include "synthetic/render.hpp"
 #include "tensor.hpp"
 #include "warp.hpp"
+// Not included (they need stb_image, see io/stb_impl.hpp): io/kitti_vis.hpp, synthetic/dataset.hpp.

@@ -523,13 +523,14 @@ struct SynthesisInputs {
 };
 
 /// Gradients of one direction's outputs (undefined = zero), plus any gradient that reaches the
-/// forward-warped image through the Obj-PoseNet input (eq. 11).
+/// forward-warped image through the Obj-PoseNet input (eq. 11) or the forward-warped depth (L_t).
 template <class T>
 struct SynthesisGradOutputs {
   std::array<TensorView<const T, 4>, 2> reconstruction;  ///< per direction (B, C, H, W)
   std::array<TensorView<const T, 4>, 2> inconsistency;   ///< (B, 1, H, W)
   std::array<TensorView<const T, 4>, 2> weight;          ///< (B, 1, H, W)
   std::array<TensorView<const T, 4>, 2> warped_image;    ///< (B, C, H, W)
+  std::array<TensorView<const T, 4>, 2> warped_depth;    ///< (B, 1, H, W), e.g. from L_t
 };
 
 template <class T>
@@ -632,6 +633,7 @@ class InstanceWiseSynthesis {
            D.g_warped_depth.view(), out.object_pose[d]},
           D.reconstruction_ws, opt_);
       if (g.warped_image[d].defined()) add(D.g_warped_image.view(), g.warped_image[d]);
+      if (g.warped_depth[d].defined()) add(D.g_warped_depth.view(), g.warped_depth[d]);
       forward_warp_backward<T>(forward_inputs(d), forward_outputs(d),
                                {D.g_warped_image.cview(), D.g_warped_depth.cview()},
                                {{}, D.g_fw_depth.view(), D.g_ego_fw.view()}, D.forward_ws, opt_);

@@ -5,7 +5,7 @@
 //
 //   photometric_error        per-pixel photometric map of eq. 21 (paper or reference form)
 //   reconstruction_loss      L_r, eq. 21: sum(V * pe) / sum(M)
-//   depth_inconsistency      D^diff of eqs. 17-18: M * clamp(|Da - Db| / (Da + Db), 0, 1)
+//   depth_inconsistency      D^diff of eqs. 17-18: M * min(|Da - Db| / (Da + Db), 1)
 //   geometric_consistency_loss  L_g, eq. 22: sum(M * D^diff) / sum(M)
 //   smoothness_loss          L_s, eq. 23 (paper or reference form)
 //   translation_prior_loss   L_t, eq. 24
@@ -103,7 +103,8 @@ inline void sum_rows(const std::vector<double>& row_sums, Index first, Index cou
     for (Index k = 0; k < cols; ++k) out[k] += row_sums[static_cast<std::size_t>(r * cols + k)];
 }
 
-/// Sum of M over the batch (per row in double, rows in order).
+/// Sum of channel 0 of a (B, *, H, W) map over the batch (per row in double into row_sums, then the
+/// rows in order).
 template <class T>
 double mask_sum(const TensorView<const T, 4>& mask, std::vector<double>& row_sums) {
   const Index B = mask.size(0), H = mask.size(2), W = mask.size(3);
@@ -185,7 +186,7 @@ void photometric_backward_impl(const TensorView<const T, 4>& I, const TensorView
                                const TensorView<T, 4>& grad_Ih, LossWorkspace<T>& ws, const Options& opt,
                                const TensorView<T, 4>& ssim_out) {
   using std::abs;
-  const Index B = I.size(0), C = I.size(1), H = I.size(2), W = I.size(3);
+  const Index C = I.size(1);
   const bool paper = opt.photometric == PhotometricForm::paper;
   const T gamma = static_cast<T>(opt.ssim_gamma);
   const T half_ws = T(kReferenceSsimWeight) / T(2), wl = T(kReferenceL1Weight);
@@ -196,29 +197,15 @@ void photometric_backward_impl(const TensorView<const T, 4>& I, const TensorView
     const T d = (T(1) - s) / T(2);
     return (d >= T(0) && d <= T(1)) ? -half_ws * g : T(0);
   };
-  detail::ssim_backward_impl<T>(I, Ih, upstream, grad_I, grad_Ih, ws.ssim, SsimConstants{}, ssim_out);
-  reserve_rows(ws, W);
-  // + the L1 term (sign(0) = 0; the reference's clamp at 1 passes gradient where |d| <= 1)
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    T* g = thread_row(ws, W);  // the L1 weight times dL/dpe / C
-    for (Index x = 0; x < W; ++x) g[x] = (paper ? T(1) - gamma : wl) * (gpe(b, 0, y, x) / T(C));
-    for (Index c = 0; c < C; ++c) {
-      const T* i = &I(b, c, y, 0);
-      const T* h = &Ih(b, c, y, 0);
-      const Index si = I.stride(3), sh = Ih.stride(3);
-      T* gi = grad_I.defined() ? &grad_I(b, c, y, 0) : nullptr;
-      T* gh = grad_Ih.defined() ? &grad_Ih(b, c, y, 0) : nullptr;
-      const Index sgi = grad_I.defined() ? grad_I.stride(3) : 0, sgh = grad_Ih.defined() ? grad_Ih.stride(3) : 0;
-      for (Index x = 0; x < W; ++x) {
-        const T d = i[x * si] - h[x * sh];
-        const T gl = (paper || abs(d) <= T(1)) ? g[x] * sign(d) : T(0);
-        if (gi) gi[x * sgi] += gl;
-        if (gh) gh[x * sgh] -= gl;
-      }
-    }
-  }
+  // + the L1 term: (1 - gamma) or 0.15 times dL/dpe / C times sign(I - I^) (sign(0) = 0; the
+  // reference's clamp at 1 passes gradient where |I - I^| <= 1), added in the same pass.
+  const T w_l1 = paper ? T(1) - gamma : wl;
+  const auto l1 = [&](Index b, Index, Index y, Index x, T i, T h) {
+    const T d = i - h;
+    const T g = (paper || abs(d) <= T(1)) ? w_l1 * (gpe(b, 0, y, x) / T(C)) * sign(d) : T(0);
+    return PointwiseGrad<T>{g, -g};
+  };
+  detail::ssim_backward_impl<T>(I, Ih, upstream, l1, grad_I, grad_Ih, ws.ssim, SsimConstants{}, ssim_out);
 }
 
 }  // namespace detail
@@ -395,10 +382,33 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
 // ---------------------------------------------------------------------------------------------
 // Depth inconsistency (eqs. 17-18) and L_g (eq. 22)
 
-/// D^diff of eqs. 17-18: out = M * clamp(|Da - Db| / (Da + Db), 0, 1), all (B, 1, H, W); M optional
-/// (undefined: 1). The clamp (the reference's) is the identity for positive depths and keeps
-/// V = 1 - D^diff in [0, 1] otherwise: Da + Db = 0 with Da != Db gives 1, Da = Db = 0 gives NaN.
-/// Where M = 0 the output is 0 whatever the depths (holes of a forward warp read 0).
+namespace detail {
+
+/// min(|a - b| / (a + b), 1) where a + b > 0; 1 where a + b <= 0 (maximally inconsistent, the
+/// convention of instance_synthesis.hpp); NaN if a or b is NaN. d/da, d/db into *da, *db: 0 where
+/// the value is 1 by the clamp or by a + b <= 0 (the clamp passes its bound, as torch).
+template <class T>
+T depth_inconsistency_pixel(T a, T b, T* da, T* db) {
+  using std::abs;
+  const T s = a + b;
+  *da = T(0);
+  *db = T(0);
+  if (!(s > T(0))) return s == s ? T(1) : s;
+  const T q = abs(a - b) / s;
+  if (q > T(1)) return T(1);
+  const T g = T(2) * sign(a - b) / (s * s);
+  *da = g * b;
+  *db = -g * a;
+  return q;
+}
+
+}  // namespace detail
+
+/// D^diff of eqs. 17-18 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
+/// optional (undefined: 1). For positive depths this is eq. 17 exactly (the value lies in [0, 1)).
+/// Where Da + Db <= 0 it is 1 (as instance_synthesis.hpp's per-pixel depth_inconsistency), and the
+/// clamp at 1 (the reference's) keeps V = 1 - D^diff in [0, 1] for depths of mixed sign. NaN depth
+/// gives NaN. Where M = 0 the output is 0 whatever the depths (holes of a forward warp read 0).
 template <class T>
 void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
                          const TensorView<const T, 4>& mask, const TensorView<T, 4>& out) {
@@ -415,22 +425,16 @@ void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView
     const Index b = r / H, y = r % H;
     for (Index x = 0; x < W; ++x) {
       const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
-      if (m == T(0)) {
-        out(b, 0, y, x) = T(0);
-        continue;
-      }
-      using std::abs;
-      const T a = depth_a(b, 0, y, x), c = depth_b(b, 0, y, x);
-      const T q = abs(a - c) / (a + c);
-      out(b, 0, y, x) = m * (q < T(0) ? T(0) : (q > T(1) ? T(1) : q));  // NaN stays NaN
+      T da, db;
+      out(b, 0, y, x) =
+          m != T(0) ? m * detail::depth_inconsistency_pixel(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db) : T(0);
     }
   }
 }
 
-/// The backward of depth_inconsistency: with s = Da + Db and q = |Da - Db| / s,
-///   dq/dDa = 2 sign(Da - Db) Db / s^2,  dq/dDb = -2 sign(Da - Db) Da / s^2,
-/// times M and dL/dout, where 0 <= q <= 1 (the clamp passes its bounds, as torch); 0 elsewhere,
-/// where M = 0 and where q is NaN. sign(0) = 0.
+/// The backward of depth_inconsistency: with s = Da + Db,
+///   dD^diff/dDa = 2 M sign(Da - Db) Db / s^2,  dD^diff/dDb = -2 M sign(Da - Db) Da / s^2
+/// times dL/dout, and 0 where M = 0, where s <= 0 and where the clamp at 1 is active. sign(0) = 0.
 template <class T>
 void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
                                   const TensorView<const T, 4>& mask, const TensorView<const T, 4>& grad_out,
@@ -449,19 +453,16 @@ void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const T
   for (Index r = 0; r < B * H; ++r) {
     const Index b = r / H, y = r % H;
     for (Index x = 0; x < W; ++x) {
-      using std::abs;
       const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
-      const T a = depth_a(b, 0, y, x), c = depth_b(b, 0, y, x);
-      const T s = a + c;
-      const T q = abs(a - c) / s;
-      T ga = T(0), gb = T(0);
-      if (m != T(0) && q >= T(0) && q <= T(1)) {
-        const T g = m * grad_out(b, 0, y, x) * T(2) * detail::sign(a - c) / (s * s);
-        ga = g * c;
-        gb = -g * a;
+      T da = T(0), db = T(0);
+      if (m != T(0)) {
+        detail::depth_inconsistency_pixel(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db);
+        const T g = m * grad_out(b, 0, y, x);
+        da *= g;
+        db *= g;
       }
-      if (grad_a.defined()) grad_a(b, 0, y, x) = ga;
-      if (grad_b.defined()) grad_b(b, 0, y, x) = gb;
+      if (grad_a.defined()) grad_a(b, 0, y, x) = da;
+      if (grad_b.defined()) grad_b(b, 0, y, x) = db;
     }
   }
 }

@@ -68,8 +68,10 @@ BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index s
   } else if (!(x > T(-1) && x < T(width) && y > T(-1) && y < T(height))) {
     return s;  // no tap inside: all zero (also keeps huge coordinates away from integer casts)
   }
-  // x, y > -1 here, so floor(x) = trunc(x + 1) - 1 (cheaper than floor without SSE4.1)
-  const Index x0 = static_cast<Index>(x + T(1)) - 1, y0 = static_cast<Index>(y + T(1)) - 1;
+  // floor by truncation and a correction: exact, and cheaper than std::floor without SSE4.1
+  Index x0 = static_cast<Index>(x), y0 = static_cast<Index>(y);
+  x0 -= T(x0) > x;
+  y0 -= T(y0) > y;
   const T wx = x - T(x0), wy = y - T(y0);
   if (x0 >= 0 && x0 + 1 < width && y0 >= 0 && y0 + 1 < height) {  // all four taps inside
     const Index o = y0 * stride_y + x0 * stride_x;

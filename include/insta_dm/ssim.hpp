@@ -41,8 +41,8 @@
 
 namespace insta_dm {
 
-/// The stabilising constants of SSIM (for images in a unit range; the reference uses these with
-/// images normalised to [-1, 1]).
+/// The stabilising constants of SSIM: (0.01 L)^2 and (0.03 L)^2 for a dynamic range L = 1 (the
+/// reference keeps these values with its images normalised to [-1, 1]).
 struct SsimConstants {
   double c1 = 0.01 * 0.01;  ///< C1
   double c2 = 0.03 * 0.03;  ///< C2
@@ -209,13 +209,29 @@ void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, cons
 
 namespace detail {
 
+/// A pointwise gradient term added to grad_x and grad_y by ssim_backward_impl.
+template <class T>
+struct PointwiseGrad {
+  T dx, dy;
+};
+
+/// No pointwise term.
+struct NoPointwiseGrad {
+  template <class T>
+  PointwiseGrad<T> operator()(Index, Index, Index, Index, T, T) const {
+    return {T(0), T(0)};
+  }
+};
+
 /// The backward of ssim with the upstream gradient given per pixel as
-/// `upstream(b, c, row, col, ssim_value)` (so that a clamp of SSIM downstream needs no second pass)
-/// and, when `ssim_out` is defined, the SSIM map written on the way. Shapes checked by the caller.
-template <class T, class Upstream>
+/// `upstream(b, c, row, col, ssim_value)` (so that a clamp of SSIM downstream needs no second pass),
+/// plus `pointwise(b, c, row, col, x, y)`, a gradient of a pointwise term of x and y added on the
+/// way (the L1 term of the photometric error), and, when `ssim_out` is defined, the SSIM map
+/// written on the way. Shapes checked by the caller.
+template <class T, class Upstream, class Pointwise>
 void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, Upstream&& upstream,
-                        const TensorView<T, 4>& grad_x, const TensorView<T, 4>& grad_y, SsimWorkspace<T>& ws,
-                        const SsimConstants& constants, const TensorView<T, 4>& ssim_out) {
+                        Pointwise&& pointwise, const TensorView<T, 4>& grad_x, const TensorView<T, 4>& grad_y,
+                        SsimWorkspace<T>& ws, const SsimConstants& constants, const TensorView<T, 4>& ssim_out) {
   const Index B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
   const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
   const int threads = max_threads();
@@ -283,15 +299,14 @@ void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const 
     const T* A_my = a + W;
     const T* A_v = a + 2 * W;
     const T* A_xy = a + 3 * W;
-    if (grad_x.defined()) {
-      T* gx = &grad_x(b, c, row, 0);
-      const Index sg = grad_x.stride(3);
-      for (Index i = 0; i < W; ++i) gx[i * sg] = A_mx[i] + T(2) * xr[i * sx] * A_v[i] + yr[i * sy] * A_xy[i];
-    }
-    if (grad_y.defined()) {
-      T* gy = &grad_y(b, c, row, 0);
-      const Index sg = grad_y.stride(3);
-      for (Index i = 0; i < W; ++i) gy[i * sg] = A_my[i] + T(2) * yr[i * sy] * A_v[i] + xr[i * sx] * A_xy[i];
+    T* gx = grad_x.defined() ? &grad_x(b, c, row, 0) : nullptr;
+    T* gy = grad_y.defined() ? &grad_y(b, c, row, 0) : nullptr;
+    const Index sgx = grad_x.defined() ? grad_x.stride(3) : 0, sgy = grad_y.defined() ? grad_y.stride(3) : 0;
+    for (Index i = 0; i < W; ++i) {
+      const T xv = xr[i * sx], yv = yr[i * sy];
+      const PointwiseGrad<T> e = pointwise(b, c, row, i, xv, yv);
+      if (gx) gx[i * sgx] = A_mx[i] + T(2) * xv * A_v[i] + yv * A_xy[i] + e.dx;
+      if (gy) gy[i * sgy] = A_my[i] + T(2) * yv * A_v[i] + xv * A_xy[i] + e.dy;
     }
   }
 }
@@ -313,7 +328,8 @@ void ssim_backward(const TensorView<const T, 4>& x, const TensorView<const T, 4>
   detail::check_optional_shape(fn, "grad_y", grad_y, {B, C, H, W});
   if (!grad_x.defined() && !grad_y.defined()) return;
   const auto upstream = [&grad_out](Index b, Index c, Index row, Index i, T) { return grad_out(b, c, row, i); };
-  detail::ssim_backward_impl<T>(x, y, upstream, grad_x, grad_y, ws, constants, TensorView<T, 4>());
+  detail::ssim_backward_impl<T>(x, y, upstream, detail::NoPointwiseGrad{}, grad_x, grad_y, ws, constants,
+                                TensorView<T, 4>());
 }
 
 }  // namespace insta_dm

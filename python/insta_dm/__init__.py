@@ -18,6 +18,7 @@ non-finite intrinsics, ...) are raised as ValueError with the library's message.
 ``insta_dm.set_num_threads(n)`` sets the OpenMP threads of the library's loops.
 """
 from ._insta_dm import (  # noqa: F401
+    InstanceBatch,
     InstanceWiseSynthesis,
     Options,
     __version__,
@@ -28,6 +29,7 @@ from ._insta_dm import (  # noqa: F401
     euler2mat,
     forward_warp,
     forward_warp_backward,
+    gather_instances,
     geometric_consistency_loss,
     geometric_consistency_loss_backward,
     get_num_threads,
@@ -51,6 +53,8 @@ from ._insta_dm import (  # noqa: F401
     reconstruction_loss,
     reconstruction_loss_backward,
     round_masks,
+    scatter_instances,
+    select_instances,
     scale_intrinsics,
     set_num_threads,
     smoothness_loss,

@@ -188,9 +188,9 @@ def forward_warp(image, depth, pose, K, masks=None, opt=None, eps=None, ambiguit
         xt = torch.where(keep, xt, torch.zeros_like(xt)).long().clamp(0, W - 1)
         yt = torch.where(keep, yt, torch.zeros_like(yt)).long().clamp(0, H - 1)
         target = torch.where(keep, yt * W + xt, torch.full_like(xt, H * W))  # H*W: the dump slot
-        key = (1.0 / Z).float().double()  # the z-buffer compares float32 1/Z
+        key = (1.0 / Z).float()  # the z-buffer compares float32 1/Z
         key = torch.where(keep, key, torch.full_like(key, -1.0))
-        best = torch.full((B, H * W + 1), -1.0, dtype=torch.float64).scatter_reduce(
+        best = torch.full((B, H * W + 1), -1.0, dtype=torch.float32).scatter_reduce(
             1, target, key, reduce="amax", include_self=True)
         index = torch.arange(Hu * Wu).expand(B, -1)
         is_best = keep & (key == best.gather(1, target))

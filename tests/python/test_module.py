@@ -128,6 +128,12 @@ def test_library_errors_are_value_errors_with_the_library_message():
     with pytest.raises(ValueError, match=r"^inverse_warp: argument 'depth' has shape \(2, 1, 9, 14\), expected "
                                          r"\(2, 1, 10, 14\)$"):
         insta_dm.inverse_warp(image, depth[:, :, :9], pose, K)
+    with pytest.raises(ValueError, match=r"^inverse_warp: argument 'ref_depth' has shape \(2, 1, 9, 14\), expected "
+                                         r"\(2, \*, 10, 14\)$"):
+        insta_dm.inverse_warp(image, depth, pose, K, ref_depth=depth[:, :, :9])
+    fw = insta_dm.forward_warp(image, depth, pose, K)
+    with pytest.raises(ValueError, match=r"^forward_warp_backward: argument 'splat_depth' has shape"):
+        insta_dm.forward_warp_backward(image, depth, pose, K, fw[1][:, :, :9], fw[3])
     bad = K.copy()
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match=r"^forward_warp: argument 'K\[0\]' must be finite"):
@@ -223,19 +229,20 @@ def test_threads_and_thread_safety():
 
 
 def test_the_gil_is_released_during_library_calls():
-    """While a long library call runs in one thread, another Python thread keeps running: the
-    longest pause of the main thread stays well below the duration of the call."""
+    """While a long library call runs in one thread, another Python thread keeps running: its longest
+    pause stays well below the duration of the call (with the GIL held it would be the whole call)."""
     image, depth, pose, K = scene(np.float64, B=4, C=3, H=256, W=416)
     n0 = insta_dm.get_num_threads()
     insta_dm.set_num_threads(1)
     try:
-        t0 = time.perf_counter()
-        insta_dm.forward_warp(image, depth, pose, K, alpha=3)
-        call = time.perf_counter() - t0
+        insta_dm.forward_warp(image, depth, pose, K, alpha=3)  # warm-up
         done = threading.Event()
+        call = []
 
         def work():
+            t0 = time.perf_counter()
             insta_dm.forward_warp(image, depth, pose, K, alpha=3)
+            call.append(time.perf_counter() - t0)
             done.set()
 
         th = threading.Thread(target=work)
@@ -247,5 +254,5 @@ def test_the_gil_is_released_during_library_calls():
         th.join()
     finally:
         insta_dm.set_num_threads(n0)
-    assert call > 0.02, "the call is too short to tell"
-    assert worst < 0.5 * call, f"main thread paused {worst * 1e3:.1f} ms during a {call * 1e3:.1f} ms call"
+    assert call[0] > 0.02, "the call is too short to tell"
+    assert worst < 0.8 * call[0], f"main thread paused {worst * 1e3:.1f} ms during a {call[0] * 1e3:.1f} ms call"

@@ -201,3 +201,49 @@ def test_instance_wise_synthesis(dtype, preset):
     for name, a, b in zip(["depth_1", "depth_2", "ego_pose_12", "ego_pose_21", "object_pose_0", "object_pose_1"],
                           got, want):
         assert_close(a, b, dtype, "grad " + name)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_instance_batch_rearrangement(dtype):
+    """§3.3: the largest instances present in both frames, per image, re-arranged into one batch;
+    gather and scatter are each other's adjoints (checked against plain indexing)."""
+    rng = np.random.default_rng(13)
+    B, Nin, H, W, Nmax = 3, 4, 10, 12, 2
+    m1 = boxes(rng, B, Nin, H, W, lo=2)
+    m2 = boxes(rng, B, Nin, H, W, lo=2)
+    m2[1] = 0  # image 1: no instance in frame 2, so none is kept
+    m1[2, 3] = 0  # image 2, channel 3: only in frame 2
+    ib, o1, o2 = insta_dm.select_instances(m1.astype(dtype_np(dtype)), m2.astype(dtype_np(dtype)), Nmax)
+    # the plain-Python selection
+    image, slot, source = [], [], []
+    for b in range(B):
+        sizes = [(-(m1[b, k].sum() + m2[b, k].sum()), k) for k in range(Nin) if m1[b, k].any() and m2[b, k].any()]
+        for s, (_, k) in enumerate(sorted(sizes)[:Nmax]):
+            image.append(b)
+            slot.append(s)
+            source.append(k)
+            np.testing.assert_array_equal(o1[b, s], m1[b, k])
+            np.testing.assert_array_equal(o2[b, s], m2[b, k])
+    assert (ib.image, ib.slot, ib.source) == (image, slot, source)
+    assert ib.total == len(image) and ib.count[1] == 0 and not o1[1].any()
+    assert ib.gradient_scale(0) == pytest.approx(1 / (ib.pixels[0] * ib.total))
+    src = rng.normal(size=(B, Nmax, 3, 2, 2)).astype(dtype_np(dtype))
+    g = insta_dm.gather_instances(ib, src)
+    np.testing.assert_array_equal(g, src[image, slot])
+    poses = rng.normal(size=(ib.total, 6)).astype(dtype_np(dtype))
+    sc = insta_dm.scatter_instances(ib, poses)
+    want = np.zeros((B, Nmax, 6), dtype=dtype_np(dtype))
+    want[image, slot] = poses
+    np.testing.assert_array_equal(sc, want)
+    # adjoint: <gather(x), y> = <x, scatter(y)>
+    y = rng.normal(size=g.shape).astype(np.float64)
+    x = src.astype(np.float64)
+    lhs = float((insta_dm.gather_instances(ib, x) * y).sum())
+    rhs = float((x * insta_dm.scatter_instances(ib, y)).sum())
+    assert lhs == pytest.approx(rhs, rel=1e-12)
+    with pytest.raises(ValueError, match="collapsible"):
+        insta_dm.gather_instances(ib, src.transpose(0, 1, 3, 4, 2))
+
+
+def dtype_np(dtype):
+    return np.float32 if dtype == torch.float32 else np.float64

@@ -63,7 +63,7 @@ TEST_CASE("the complete method trains: finite terms, decreasing loss, pictures, 
   c.lr = 5e-4;
   c.data.augment = false;
   c.vis_every = 20;
-  const TrainResult r = train(c);
+  const TrainResult r = train_model(c);
   REQUIRE(r.log.size() == 40);
   CHECK_FALSE(r.stopped_on_nan);
   for (const StepLog& s : r.log) {
@@ -107,18 +107,18 @@ TEST_CASE("the complete method trains: finite terms, decreasing loss, pictures, 
 
 TEST_CASE("--resume continues exactly: same losses as an uninterrupted run", "[smoke]") {
   TrainConfig whole = tiny_config("whole");
-  const TrainResult a = train(whole);
+  const TrainResult a = train_model(whole);
   REQUIRE(a.log.size() == 6);
 
   TrainConfig part = tiny_config("part");
   part.steps = 3;
   part.evaluate_at_end = false;
-  const TrainResult b1 = train(part);
+  const TrainResult b1 = train_model(part);
   REQUIRE(b1.log.size() == 3);
   for (int i = 0; i < 3; ++i) CHECK(b1.log[static_cast<std::size_t>(i)].loss == a.log[static_cast<std::size_t>(i)].loss);
   part.steps = 6;
   part.resume = true;
-  const TrainResult b2 = train(part);
+  const TrainResult b2 = train_model(part);
   REQUIRE(b2.log.size() == 3);
   for (int i = 0; i < 3; ++i) {
     CHECK(b2.log[static_cast<std::size_t>(i)].step == i + 3);
@@ -128,7 +128,7 @@ TEST_CASE("--resume continues exactly: same losses as an uninterrupted run", "[s
   // A checkpoint of another configuration is refused.
   TrainConfig other = part;
   other.data.max_instances = 2;
-  CHECK_THROWS_AS(train(other), std::invalid_argument);
+  CHECK_THROWS_AS(train_model(other), std::invalid_argument);
 }
 
 TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke]") {
@@ -136,7 +136,7 @@ TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke
   c.steps = 10;
   c.checkpoint_every = 2;
   c.inject_nan_at_step = 5;
-  const TrainResult r = train(c);
+  const TrainResult r = train_model(c);
   CHECK(r.stopped_on_nan);
   CHECK(r.log.size() == 6);
   CHECK(fs::is_regular_file(c.out + "/checkpoint.pt"));
@@ -145,7 +145,7 @@ TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke
   c.resume = true;
   c.steps = 5;
   c.evaluate_at_end = false;
-  const TrainResult again = train(c);
+  const TrainResult again = train_model(c);
   REQUIRE(again.log.size() == 1);
   CHECK(again.log[0].step == 4);
   CHECK(again.log[0].loss == r.log[4].loss);
@@ -158,7 +158,7 @@ TEST_CASE("every variant of Table 1 runs a step", "[smoke]") {
     c.steps = 1;
     c.evaluate_at_end = false;
     c.write_pictures = v == Variant::inverse;
-    const TrainResult r = train(c);
+    const TrainResult r = train_model(c);
     REQUIRE(r.log.size() == 1);
     CHECK(std::isfinite(r.log[0].loss));
     CHECK((r.log[0].geometric > 0) == flags_of(v).geometric);
@@ -166,8 +166,8 @@ TEST_CASE("every variant of Table 1 runs a step", "[smoke]") {
   CHECK_THROWS_AS(parse_variant("nope"), std::invalid_argument);
   TrainConfig bad = tiny_config("bad");
   bad.batch_size = 0;
-  CHECK_THROWS_AS(train(bad), std::invalid_argument);
+  CHECK_THROWS_AS(train_model(bad), std::invalid_argument);
   bad = tiny_config("bad");
   bad.data.width = 8;
-  CHECK_THROWS_AS(train(bad), std::invalid_argument);
+  CHECK_THROWS_AS(train_model(bad), std::invalid_argument);
 }

@@ -14,11 +14,14 @@
 // Flow from frame a to frame b (any two frames): the point X hit at pixel p of frame a is moved
 // with its surface (static, or by T_wo_k(b) T_wo_k(a)^-1 for object k), projected into camera b
 // at p'; flow(p) = p' - p. visibility(p) is Visibility::visible when p' lies in [0, W-1] x [0, H-1]
-// (up to 1e-6 px)
-// and the segment from camera b to the moved point crosses no surface (an exact shadow ray, not a
-// depth-map comparison), occluded when something is in front of it, out_of_view when p' is outside
-// the image or the point is behind camera b (its flow is then computed with Z clamped to
-// min_depth, as `project` does, so that it stays finite).
+// (up to 1e-6 px) and the segment from camera b to the moved point crosses no surface (an exact
+// shadow ray, not a depth-map comparison), occluded when something is in front of it, out_of_view
+// when p' is outside the image or the point is behind camera b (its flow is then computed with Z
+// clamped to min_depth, as `project` does, so that it stays finite).
+//
+// Speed: boxes are culled to each frame's view frustum and listed per 16 x 16 pixel tile, nearest
+// first, so a pixel ray tests a handful of boxes and stops at the first that cannot be nearer than
+// its hit.
 //
 // All loops over rows run under OpenMP (INSTA_DM_OMP) and give identical results for any number
 // of threads.
