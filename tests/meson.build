@@ -11,10 +11,12 @@ insta_dm_tests = [
   'test_kitti_vis',
   'test_losses',
   'test_npy',
+  'test_objective',
   'test_options',
   'test_sampling',
   'test_se3',
   'test_ssim',
+  'test_synthesis_scenes',
   'test_synthetic',
   'test_tensor',
 ]

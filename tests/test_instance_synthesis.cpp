@@ -371,7 +371,7 @@ TEST_CASE("InstanceWiseSynthesis: both directions, backward matches finite diffe
     std::array<Tensor<double, 4>, 2> gd{Tensor<double, 4>({1, 1, 9, 12}), Tensor<double, 4>({1, 1, 9, 12})};
     std::array<Tensor<double, 2>, 2> ge{Tensor<double, 2>({1, 6}), Tensor<double, 2>({1, 6})};
     std::array<Tensor<double, 3>, 2> go{Tensor<double, 3>({1, 1, 6}), Tensor<double, 3>({1, 1, 6})};
-    syn.backward({{g_rec[0].cview(), g_rec[1].cview()}, {}, {g_w[0].cview(), g_w[1].cview()}, {g_fw[0].cview(), g_fw[1].cview()}},
+    syn.backward({{g_rec[0].cview(), g_rec[1].cview()}, {}, {g_w[0].cview(), g_w[1].cview()}, {g_fw[0].cview(), g_fw[1].cview()}, {}},
                  {{gd[0].view(), gd[1].view()}, {ge[0].view(), ge[1].view()}, {go[0].view(), go[1].view()}});
     const auto fd = [&](double& x) {
       const double h = 1e-6, x0 = x;

@@ -85,6 +85,7 @@ struct TrainConfig {
   bool progress = true;               ///< progress bar on stderr
   bool write_pictures = true;
   double time_limit_s = 0;            ///< stop (with a checkpoint) after this many seconds; 0: none
+  bool overfit_batch = false;         ///< debugging: every step uses the first batch (the loss must fall)
   std::int64_t inject_nan_at_step = -1;  ///< testing: the loss of this step becomes NaN
 };
 

@@ -95,6 +95,7 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--time-limit", t.time_limit_s, "stop after this many seconds (0: none)")->capture_default_str();
   app->add_flag("--resume", t.resume, "continue from OUT/checkpoint.pt (same next loss as without the break)");
   app->add_flag("--no-augment", c.no_augment, "no random scale, crop and flip");
+  app->add_flag("--overfit-batch", t.overfit_batch, "debugging: train on the first batch only (the loss must fall)");
   app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");
   app->add_flag("--no-pictures", c.no_pictures, "no PNG pictures");
   app->add_flag("-q,--quiet", c.quiet, "no progress bar and messages");

@@ -647,7 +647,7 @@ TrainResult train_model(const TrainConfig& config) {
     save_checkpoint(ckpt, config, model, optim, st);
     result.checkpoint = ckpt;
   };
-  BatchTensors last_batch;
+  BatchTensors last_batch, fixed_batch;
   StepResult last_pictures;
   bool have_pictures = false;
   while (st.step < config.steps) {
@@ -660,7 +660,7 @@ TrainResult train_model(const TrainConfig& config) {
     const auto t0 = std::chrono::steady_clock::now();
     // The next B samples of the shuffled order (reshuffled when used up).
     std::vector<int64_t> ids;
-    while (static_cast<int64_t>(ids.size()) < B) {
+    while (static_cast<int64_t>(ids.size()) < B && !(config.overfit_batch && fixed_batch.K.defined())) {
       if (st.perm_pos >= static_cast<int64_t>(st.perm.size())) {
         st.perm.resize(static_cast<std::size_t>(data.num_samples()));
         std::iota(st.perm.begin(), st.perm.end(), 0);
@@ -669,7 +669,8 @@ TrainResult train_model(const TrainConfig& config) {
       }
       ids.push_back(st.perm[static_cast<std::size_t>(st.perm_pos++)]);
     }
-    const BatchTensors bt = to_tensors(data.batch(ids, st.rng));
+    if (config.overfit_batch && !fixed_batch.K.defined()) fixed_batch = to_tensors(data.batch(ids, st.rng));
+    const BatchTensors bt = config.overfit_batch ? fixed_batch : to_tensors(data.batch(ids, st.rng));
     const int64_t epoch = st.step / epoch_size;
     const double lr = config.lr * (config.lr_decay_epochs > 0 ? std::pow(0.5, double(epoch / config.lr_decay_epochs)) : 1.0);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[0].options()).lr(lr);

@@ -20,6 +20,7 @@ non-finite intrinsics, ...) are raised as ValueError with the library's message.
 from ._insta_dm import (  # noqa: F401
     InstanceBatch,
     InstanceWiseSynthesis,
+    Objective,
     Options,
     __version__,
     apply_mask,

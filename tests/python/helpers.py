@@ -1,5 +1,6 @@
 """Shared inputs and comparisons of the parity suite."""
 import math
+import os
 
 import numpy as np
 import torch
@@ -130,6 +131,10 @@ def assert_close(lib, ref, dtype, what, mask=None, nonzero=True, float32_tol=Non
         f"{what}: max abs diff {worst:.3e} > {bound:.0e} (max |ref| {float(ref.abs().max()):.3e})")
     if nonzero:
         assert float(ref.abs().max()) > 0, f"{what}: the reference is all zero (a vacuous comparison)"
+    log = os.environ.get("INSTA_DM_PARITY_LOG")  # optional: one line per comparison, for reports
+    if log:
+        with open(log, "a") as f:
+            f.write(f"{str(dtype)[6:]}\t{what}\t{worst:.3e}\t{bound:.0e}\t{float(ref.abs().max()):.3e}\n")
     return worst
 
 

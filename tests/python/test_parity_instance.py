@@ -80,9 +80,11 @@ def test_instance_reconstruction(dtype, preset, padding):
     assert_close(weight, r_weight, dtype, "weight", stable)
     assert_close(prop, r_prop, dtype, "propagated_masks", stable)
 
-    g_rec = upstream(r_rec.shape, dtype, 7) * stable.to(dtype)
-    g_inc = upstream(r_incons.shape, dtype, 8) * stable.to(dtype)
-    g_w = upstream(r_weight.shape, dtype, 9) * stable.to(dtype)
+    # L = 0.1 sum(w * out), as in test_instance_wise_synthesis: the ego and object rotation
+    # gradients carry a factor ~f (pixels per radian); 0.1 keeps them O(1).
+    g_rec = 0.1 * upstream(r_rec.shape, dtype, 7) * stable.to(dtype)
+    g_inc = 0.1 * upstream(r_incons.shape, dtype, 8) * stable.to(dtype)
+    g_w = 0.1 * upstream(r_weight.shape, dtype, 9) * stable.to(dtype)
     grads = insta_dm.instance_reconstruction_backward(*args, np_(g_rec), np_(g_inc), np_(g_w), preset=preset,
                                                       padding=padding)
     refs = ref_grads([(r_rec, hi(g_rec)), (r_incons, hi(g_inc)), (r_weight, hi(g_w))],

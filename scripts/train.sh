@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# The main job: trains the paper's complete method (DepthNet, Ego-PoseNet, Obj-PoseNet, forward and
+# inverse instance-wise warping, all five losses) on the built-in synthetic driving scenes, then
+# evaluates the depth on held-out frames.
+#   1. installs the Debian packages it needs (skipped when all are present), LibTorch included,
+#   2. configures build/ with -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON and builds build/examples/insta_dm_train,
+#   3. runs it: the synthetic dataset is generated on first use into ~/.cache/insta_dm (or --cache),
+#      then a short training run (default 300 steps at 208x64, a few minutes on 2 cores) writes
+#      out/train/: log.csv (every loss term per step), pictures/*.png, checkpoint.pt, eval.json.
+#
+#   scripts/train.sh                               # train with the defaults
+#   scripts/train.sh --steps 2000 --size 416x128   # longer, larger (any 'train' option)
+#   scripts/train.sh --data /path/to/KITTI_VIS     # a KITTI-VIS-layout folder instead
+#   scripts/train.sh ablation --steps 300          # the six configurations of the paper's Table 1
+#   scripts/train.sh eval --checkpoint out/train/checkpoint.pt
+#   scripts/train.sh infer --checkpoint out/train/checkpoint.pt photo.png
+#   scripts/train.sh --help                        # every option
+# Environment: INSTA_DM_JOBS (parallel build jobs, default nproc), OMP_WAIT_POLICY (default
+# PASSIVE: threads sleep instead of spinning, much faster when the cores are shared).
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+root="$(pwd)"
+source scripts/common.sh
+INSTA_DM_DEBIAN_PACKAGES+=(libtorch-dev libcli11-dev libstb-dev)
+
+insta_dm_ensure_packages
+if [[ ! -f build/CMakeCache.txt ]]; then
+  insta_dm_configure_cmake
+fi
+if ! grep -q '^INSTA_DM_BUILD_TORCH_EXAMPLES:BOOL=ON$' build/CMakeCache.txt; then
+  cmake -S . -B build -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON
+fi
+echo "== building insta_dm_train (LibTorch: the first build takes several minutes)"
+cmake --build build -j "$INSTA_DM_JOBS" --target insta_dm_train
+
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
+cmd=train
+case "${1:-}" in
+  train | eval | infer | ablation | generate) cmd="$1"; shift ;;
+  -h | --help) exec "$root/build/examples/insta_dm_train" train --help ;;
+esac
+args=("$@")
+if [[ "$cmd" == train || "$cmd" == ablation ]]; then
+  has_out=0
+  for a in "${args[@]}"; do [[ "$a" == --out || "$a" == --out=* ]] && has_out=1; done
+  if [[ $has_out -eq 0 ]]; then
+    if [[ "$cmd" == train ]]; then args=(--out out/train "${args[@]}"); else args=(--out out/ablation "${args[@]}"); fi
+  fi
+fi
+exec "$root/build/examples/insta_dm_train" "$cmd" "${args[@]}"
