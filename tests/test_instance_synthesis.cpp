@@ -5,6 +5,7 @@
 #include <cmath>
 #include <vector>
 
+#include <insta_dm/depth_inconsistency.hpp>
 #include <insta_dm/instance_synthesis.hpp>
 #include <insta_dm/masks.hpp>
 #include <insta_dm/warp.hpp>

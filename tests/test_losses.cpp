@@ -251,7 +251,7 @@ TEST_CASE("depth inconsistency: known values, the mask, and non-positive depths"
   for (Index x = 0; x < 8; ++x) {
     if (x == 6) continue;  // mixed signs with a positive sum: the reference's clamp here
     double da, db;
-    const double v = detail::depth_inconsistency_pixel(va[x], vb[x], &da, &db);
+    const double v = depth_inconsistency<double>(va[x], vb[x], &da, &db);
     CHECK(v == (va[x] + vb[x] > 0 ? std::abs(va[x] - vb[x]) / (va[x] + vb[x]) : 1.0));
   }
   Tensor<double, 4> g({1, 1, 1, 9}, 1.0), ga({1, 1, 1, 9}), gb({1, 1, 1, 9});
@@ -577,9 +577,7 @@ struct HeightScene {
     for (Index y = r0; y <= r1; ++y)
       for (Index x = c0; x <= c1; ++x) D(0, 0, y, x) = z, M(0, 0, y, x) = 1;
   }
-  HeightLossInputs<double> inputs(double p_h, PixelHeight ph = PixelHeight::rows_spanned) const {
-    return {D.cview(), M.cview(), K.cview(), p_h, ph};
-  }
+  HeightLossInputs<double> inputs(double p_h) const { return {D.cview(), M.cview(), K.cview(), p_h}; }
 };
 
 }  // namespace
@@ -594,7 +592,9 @@ TEST_CASE("height loss of a box of known size at known depth is 0 when p_h match
   CHECK(height(0, 0) == 4.0);
   CHECK(valid(0, 0) == 1.0);
   // The reference measures max row - min row = 3.
-  CHECK(height_loss<double>(s.inputs(Z * 3 / fy, PixelHeight::max_minus_min), ws, {}, {{}, height.view()}) ==
+  Options ref_height;
+  ref_height.pixel_height = PixelHeight::max_minus_min;
+  CHECK(height_loss<double>(s.inputs(Z * 3 / fy), ws, ref_height, {{}, height.view()}) ==
         Approx(0.0).margin(1e-15));
   CHECK(height(0, 0) == 3.0);
   // A mismatched prior: |Z - f_y p_h / h| / mean(D).
@@ -640,8 +640,10 @@ TEST_CASE("height loss: averaged over valid instances; empty masks and no instan
   }
   CHECK(L == Approx(sum / 4).epsilon(1e-13));
   // max_minus_min: the one-row instance has h = 0 and is skipped (3 valid instances).
-  HeightLossInputs<double> in{D.cview(), M.cview(), K.cview(), p_h, PixelHeight::max_minus_min};
-  height_loss<double>(in, ws, {}, {valid.view(), {}});
+  HeightLossInputs<double> in{D.cview(), M.cview(), K.cview(), p_h};
+  Options ref_height;
+  ref_height.pixel_height = PixelHeight::max_minus_min;
+  height_loss<double>(in, ws, ref_height, {valid.view(), {}});
   CHECK(valid(1, 1) == 0.0);
   // No instance valid at all: 0, and zero gradients (never NaN).
   Tensor<double, 4> empty({B, N, H, W});

@@ -17,9 +17,8 @@
 //                              background motion, D^{fw->iw,k} = D^fw sampled with P^k, and D^sc the
 //                              computed depths of the two inverse warps (inverse_warp.hpp)
 //        weight (eq. 20)       V = (1 - Ddiff) (.) M^
-// Where dd's denominator is not positive (a point sampled outside the source, a = 0, and only
-// then with b = 0) we set dd = 1, gradient 0: such pixels carry no weight. Out-of-view samples
-// read 0 (zeros padding), so they get dd = 1 and V = 0 on their own.
+// dd is depth_inconsistency (depth_inconsistency.hpp). Out-of-view samples read 0 (zeros padding),
+// so they get dd = 1 and V = 0 on their own.
 // An instance k of image b contributes only where its warped mask M^{fw,k} can be read: pixels
 // whose p_s falls outside the mask's bounding box (plus one pixel) are skipped, so sampling work
 // is bounded by the instances' extents; reprojection (a few flops per pixel and instance) is not.
@@ -35,6 +34,7 @@
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "depth_inconsistency.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "forward_warp.hpp"
@@ -97,23 +97,6 @@ struct InstanceReconstructionGradInputs {
 struct InstanceReconstructionWorkspace {
   std::vector<double> row_sums;  // (B, 1 + N, 12) pose sums per image: ego, then each instance
 };
-
-/// dd(a, b) = |a - b| / (a + b) of eq. 17-18 and its partial derivatives; 1 (no gradient) where
-/// a + b is not positive.
-template <class T>
-T depth_inconsistency(T a, T b, T* dd_da = nullptr, T* dd_db = nullptr) {
-  using std::abs;
-  const T s = a + b;
-  if (!(s > T(0))) {
-    if (dd_da) *dd_da = T(0);
-    if (dd_db) *dd_db = T(0);
-    return s == s ? T(1) : s;  // NaN stays NaN
-  }
-  const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
-  if (dd_da) *dd_da = sign * T(2) * b / (s * s);
-  if (dd_db) *dd_db = -sign * T(2) * a / (s * s);
-  return abs(a - b) / s;
-}
 
 namespace detail {
 

@@ -38,6 +38,7 @@
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "depth_inconsistency.hpp"
 #include "detail/check.hpp"
 #include "options.hpp"
 #include "parallel.hpp"
@@ -52,12 +53,6 @@ constexpr double kReferenceL1Weight = 0.15;
 /// The reference's epsilon in the mean normalisation of the depth in L_s: D / (mean(D) + 1e-7).
 constexpr double kSmoothnessMeanEpsilon = 1e-7;
 
-/// How h_k, the pixel height of instance k in L_h (eq. 25), is measured from its mask.
-enum class PixelHeight {
-  rows_spanned,   ///< default: max row - min row + 1, the number of pixel rows the mask spans (an
-                  ///< object whose image is L pixels tall covers L pixel centres on average)
-  max_minus_min,  ///< reference: max row - min row (one pixel less; 0 for a one-row mask)
-};
 
 /// Reusable scratch memory of every function here (SSIM maps, edge weights, row sums); keep one per
 /// thread of the caller and reuse it, so that no call allocates once the largest batch was seen.
@@ -384,88 +379,9 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
 
 namespace detail {
 
-/// min(|a - b| / (a + b), 1) where a + b > 0; 1 where a + b <= 0 (maximally inconsistent, the
-/// convention of instance_synthesis.hpp); NaN if a or b is NaN. d/da, d/db into *da, *db: 0 where
-/// the value is 1 by the clamp or by a + b <= 0 (the clamp passes its bound, as torch).
-template <class T>
-T depth_inconsistency_pixel(T a, T b, T* da, T* db) {
-  using std::abs;
-  const T s = a + b;
-  *da = T(0);
-  *db = T(0);
-  if (!(s > T(0))) return s == s ? T(1) : s;
-  const T q = abs(a - b) / s;
-  if (q > T(1)) return T(1);
-  const T g = T(2) * sign(a - b) / (s * s);
-  *da = g * b;
-  *db = -g * a;
-  return q;
-}
 
 }  // namespace detail
 
-/// D^diff of eqs. 17-18 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
-/// optional (undefined: 1). For positive depths this is eq. 17 exactly (the value lies in [0, 1)).
-/// Where Da + Db <= 0 it is 1 (as instance_synthesis.hpp's per-pixel depth_inconsistency), and the
-/// clamp at 1 (the reference's) keeps V = 1 - D^diff in [0, 1] for depths of mixed sign. NaN depth
-/// gives NaN. Where M = 0 the output is 0 whatever the depths (holes of a forward warp read 0).
-template <class T>
-void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
-                         const TensorView<const T, 4>& mask, const TensorView<T, 4>& out) {
-  static_assert(std::is_floating_point<T>::value, "depth_inconsistency: T must be float or double");
-  constexpr const char* fn = "depth_inconsistency";
-  const auto dims = detail::check_nonempty_image(fn, "depth_a", depth_a);
-  const Index B = dims[0], H = dims[2], W = dims[3];
-  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
-  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
-  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
-  detail::check_shape(fn, "out", out, {B, 1, H, W});
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
-      T da, db;
-      out(b, 0, y, x) =
-          m != T(0) ? m * detail::depth_inconsistency_pixel(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db) : T(0);
-    }
-  }
-}
-
-/// The backward of depth_inconsistency: with s = Da + Db,
-///   dD^diff/dDa = 2 M sign(Da - Db) Db / s^2,  dD^diff/dDb = -2 M sign(Da - Db) Da / s^2
-/// times dL/dout, and 0 where M = 0, where s <= 0 and where the clamp at 1 is active. sign(0) = 0.
-template <class T>
-void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
-                                  const TensorView<const T, 4>& mask, const TensorView<const T, 4>& grad_out,
-                                  const TensorView<T, 4>& grad_a, const TensorView<T, 4>& grad_b) {
-  static_assert(std::is_floating_point<T>::value, "depth_inconsistency_backward: T must be float or double");
-  constexpr const char* fn = "depth_inconsistency_backward";
-  const auto dims = detail::check_nonempty_image(fn, "depth_a", depth_a);
-  const Index B = dims[0], H = dims[2], W = dims[3];
-  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
-  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
-  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
-  detail::check_shape(fn, "grad_out", grad_out, {B, 1, H, W});
-  detail::check_optional_shape(fn, "grad_a", grad_a, {B, 1, H, W});
-  detail::check_optional_shape(fn, "grad_b", grad_b, {B, 1, H, W});
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
-      T da = T(0), db = T(0);
-      if (m != T(0)) {
-        detail::depth_inconsistency_pixel(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db);
-        const T g = m * grad_out(b, 0, y, x);
-        da *= g;
-        db *= g;
-      }
-      if (grad_a.defined()) grad_a(b, 0, y, x) = da;
-      if (grad_b.defined()) grad_b(b, 0, y, x) = db;
-    }
-  }
-}
 
 /// L_g of eq. 22 over the batch: sum_x M(x) D^diff(x) / sum_x M(x), both (B, 1, H, W); 0 when
 /// sum(M) <= 0. Pixels with M = 0 are skipped.
@@ -910,7 +826,6 @@ struct HeightLossInputs {
   TensorView<const T, 4> masks;  ///< M^k, (B, N, H, W); a pixel belongs to instance k where M^k > 0
   TensorView<const T, 3> K;      ///< (B, 3, 3): f_y = K(b, 1, 1)
   T height_prior = T(0);         ///< p_h, the learnable height prior (the reference starts at 0.02)
-  PixelHeight pixel_height = PixelHeight::rows_spanned;  ///< how h_k is measured
 };
 
 /// Optional outputs.
@@ -967,7 +882,7 @@ struct HeightInstance {
 /// whether the row holds a pixel of k).
 template <class T>
 void height_instances(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, std::vector<HeightInstance>& inst,
-                      std::vector<double>& mean_depth) {
+                      std::vector<double>& mean_depth, PixelHeight pixel_height) {
   const Index B = in.masks.size(0), N = in.masks.size(1), H = in.masks.size(2), W = in.masks.size(3);
   const Index cols = 1 + 3 * N;
   ws.row_sums.resize(static_cast<std::size_t>(B * H * cols));
@@ -1014,7 +929,7 @@ void height_instances(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, std::
           bottom = y;
         }
       }
-      if (top >= 0) h.height = double(bottom - top) + (in.pixel_height == PixelHeight::rows_spanned ? 1.0 : 0.0);
+      if (top >= 0) h.height = double(bottom - top) + (pixel_height == PixelHeight::rows_spanned ? 1.0 : 0.0);
       if (!(h.pixels > 0 && h.height > 0)) continue;
       h.depth = smd / h.pixels;
       if (!(h.depth > 0 && d_avg > 0)) continue;
@@ -1029,7 +944,7 @@ void height_instances(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, std::
 /// L_h of eq. 25 in the reference's per-instance form, averaged over the valid instances of the
 /// batch:  (1/n) sum_{b, k valid} |D_obj^k - f_y p_h / h_k| / mean(D_b),
 /// D_obj^k = sum M^k D / sum M^k (the masked mean depth), h_k the pixel height of the mask
-/// (HeightLossInputs::pixel_height), mean(D_b) the mean depth of the whole image b (a constant in
+/// (Options::pixel_height), mean(D_b) the mean depth of the whole image b (a constant in
 /// the backward when Options::height_detach_mean_depth). An instance is valid when its mask has a
 /// positive sum, h_k > 0, D_obj > 0 and mean(D_b) > 0 (a NaN depth makes its instances invalid, as
 /// in the reference); with no valid instance (also N = 0) L_h = 0, never NaN. The combination of
@@ -1038,7 +953,6 @@ template <class T>
 double height_loss(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, const Options& opt = {},
                    const HeightLossOutputs<T>& out = {}) {
   static_assert(std::is_floating_point<T>::value, "height_loss: T must be float or double");
-  (void)opt;
   constexpr const char* fn = "height_loss";
   const auto dims = detail::check_height_inputs(fn, in);
   const Index B = dims[0], N = dims[1];
@@ -1046,7 +960,7 @@ double height_loss(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, const Op
   detail::check_optional_shape(fn, "pixel_height", out.pixel_height, {B, N});
   std::vector<detail::HeightInstance> inst;
   std::vector<double> mean_depth;
-  detail::height_instances(in, ws, inst, mean_depth);
+  detail::height_instances(in, ws, inst, mean_depth, opt.pixel_height);
   double sum = 0;
   Index count = 0;
   for (Index b = 0; b < B; ++b)
@@ -1077,7 +991,7 @@ void height_loss_backward(const HeightLossInputs<T>& in, T grad_loss, const Heig
   if (!grad_in.depth.defined() && grad_in.height_prior == nullptr) return;
   std::vector<detail::HeightInstance> inst;
   std::vector<double> mean_depth;
-  detail::height_instances(in, ws, inst, mean_depth);
+  detail::height_instances(in, ws, inst, mean_depth, opt.pixel_height);
   Index count = 0;
   for (const auto& h : inst) count += h.valid ? 1 : 0;
   const double g = count > 0 ? double(grad_loss) / double(count) : 0.0;

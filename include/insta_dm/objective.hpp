@@ -186,7 +186,7 @@ class Objective {
             D.warped_masks.cview(), frames_.depth[1 - d], frames_.masks[1 - d], frames_.K};
   }
   HeightLossInputs<T> height_inputs(int d) const {
-    return {frames_.depth[d], frames_.masks[d], frames_.K, height_prior_, PixelHeight::rows_spanned};
+    return {frames_.depth[d], frames_.masks[d], frames_.K, height_prior_};
   }
 
   Options opt_;

@@ -49,6 +49,13 @@ enum class SmoothnessForm {
               ///< row/column zeroed, mean over H*W
 };
 
+/// How h_k, the pixel height of instance k in L_h (eq. 25), is measured from its mask.
+enum class PixelHeight {
+  rows_spanned,   ///< default: max row - min row + 1, the number of pixel rows the mask spans (an
+                  ///< object whose image is L pixels tall covers L pixel centres on average)
+  max_minus_min,  ///< reference: max row - min row (one pixel less; 0 for a one-row mask)
+};
+
 /// The loss weights lambda of eq. 1.
 struct LossWeights {
   double reconstruction = 1.0;  ///< lambda_r
@@ -75,6 +82,7 @@ struct Options {
   double ssim_gamma = 0.8;  ///< gamma of eq. 21 (paper form only)
   SmoothnessForm smoothness = SmoothnessForm::paper;
   bool height_detach_mean_depth = true;  ///< L_h: 1/mean(D) treated as a constant (both do)
+  PixelHeight pixel_height = PixelHeight::rows_spanned;  ///< L_h: h_k of an instance mask
   bool translation_prior_constant = true;  ///< L_t: t_p treated as a constant prior
   LossWeights weights;
 
@@ -91,6 +99,7 @@ struct Options {
     o.object_motion = ObjectMotion::translation_only;
     o.photometric = PhotometricForm::reference;
     o.smoothness = SmoothnessForm::reference;
+    o.pixel_height = PixelHeight::max_minus_min;
     // The released code's weights: photometric 2, geometric 1, smoothness 0.1, object height 0.02;
     // it has no L_t (a motion-field cycle loss instead).
     o.weights = LossWeights{2.0, 1.0, 0.1, 0.0, 0.02};

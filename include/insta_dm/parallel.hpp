@@ -39,4 +39,15 @@ inline void set_num_threads(int n) {
 #endif
 }
 
+namespace detail {
+/// The calling thread's index in the current parallel team (0 outside one or without OpenMP).
+inline int thread_index() {
+#if INSTA_DM_HAS_OPENMP
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
+}  // namespace detail
+
 }  // namespace insta_dm

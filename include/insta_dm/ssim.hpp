@@ -61,14 +61,6 @@ namespace detail {
 /// Reflection of an index into [0, n-1] for a pad of 1 (n >= 2): -1 -> 1, n -> n-2.
 inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * (n - 1) - i : i); }
 
-/// The calling thread's index in the current parallel team (0 outside one or without OpenMP).
-inline int thread_index() {
-#if INSTA_DM_HAS_OPENMP
-  return omp_get_thread_num();
-#else
-  return 0;
-#endif
-}
 
 /// Validates a pair of SSIM operands; returns {B, C, H, W}.
 template <class T>

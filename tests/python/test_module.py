@@ -256,3 +256,29 @@ def test_the_gil_is_released_during_library_calls():
         insta_dm.set_num_threads(n0)
     assert call[0] > 0.02, "the call is too short to tell"
     assert worst < 0.8 * call[0], f"main thread paused {worst * 1e3:.1f} ms during a {call[0] * 1e3:.1f} ms call"
+
+
+def test_pair_engines_check_their_call_order():
+    obj = insta_dm.Objective(preset="reference", upsample=2)
+    assert obj.options.to_dict()["upsample"] == 2
+    z = np.zeros((1, 2, 6), np.float32)
+    with pytest.raises(ValueError, match=r"Objective.evaluate: call warp\(\) first"):
+        obj.evaluate(z, z, 0.02)
+    with pytest.raises(ValueError, match=r"call warp\(\) and evaluate\(\) first"):
+        obj.backward()
+    syn = insta_dm.InstanceWiseSynthesis()
+    with pytest.raises(ValueError, match=r"call warp\(\) first"):
+        syn.direction(0)
+    image, depth, pose, K = scene(np.float32, B=1)
+    masks = np.zeros((1, 2) + image.shape[2:], np.float32)
+    masks[:, 0, 2:5, 3:7] = 1
+    syn.warp(image, image, depth, depth, masks, masks, pose, pose, K)
+    assert set(syn.direction(1)) >= {"warped_image", "warped_depth", "warped_masks", "background"}
+    with pytest.raises(ValueError, match=r"call warp\(\) and reconstruct\(\) first"):
+        syn.backward()
+    with pytest.raises(ValueError, match="object_pose_0"):
+        syn.reconstruct(z.astype(np.float64), z)
+    with pytest.raises(ValueError, match=r"InstanceWiseSynthesis.warp: argument 'depth_2' must have dtype float32"):
+        syn.warp(image, image, depth, depth.astype(np.float64), masks, masks, pose, pose, K)
+    with pytest.raises(ValueError, match=r"call warp\(\) first"):  # a failed warp leaves nothing to use
+        syn.reconstruct(z, z)

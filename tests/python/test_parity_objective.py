@@ -8,14 +8,14 @@ import torch
 
 import insta_dm
 import reference_impl as R
-from helpers import DTYPES, PRESETS, SSIM_FLOAT32_TOL, assert_close, coord_eps, fw_eps, hi, np_, options
+from helpers import DTYPES, PRESETS, assert_close, coord_eps, fw_eps, hi, np_, options
 from test_parity_instance import synthesis_scene
 
 NAMES = ["image_1", "image_2", "depth_1", "depth_2", "masks_1", "masks_2", "ego_pose_12", "ego_pose_21", "K"]
 LEAVES = ["depth_1", "depth_2", "ego_pose_12", "ego_pose_21", "object_pose_0", "object_pose_1"]
 
 
-def reference_objective(s, opt, p_h, dtype):
+def reference_objective(s, opt, p_h, dtype, e):
     """eq. 1 from reference_impl, on float64 copies of the scene; also whether every discrete choice
     (z-buffer winners, splat and mask rounding, sampling cells) is unambiguous at the library's
     precision, so that the objective is differentiable and the two implementations agree."""
@@ -24,7 +24,6 @@ def reference_objective(s, opt, p_h, dtype):
     images, depths = [hi(s["image_1"]), hi(s["image_2"])], [L["depth_1"], L["depth_2"]]
     masks, egos = [hi(s["masks_1"]), hi(s["masks_2"])], [L["ego_pose_12"], L["ego_pose_21"]]
     objs, K = [L["object_pose_0"], L["object_pose_1"]], hi(s["K"])
-    e = coord_eps(dtype)
     generic = True
     terms = dict(reconstruction=0, geometric=0, smoothness=0, translation=0, height=0)
     for d in range(2):
@@ -40,7 +39,7 @@ def reference_objective(s, opt, p_h, dtype):
         wm = R.round_mask(fw["masks"], opt["mask_rounding"]).detach()
         rec, valid, incons, weight, prop, coords = R.instance_reconstruction(
             images[src], depths[src], depths[tgt], bg, egos[tgt], fw["warped"], fw["depth"], wm, objs[d], K, opt)
-        for k, (u, v) in enumerate(coords):
+        for k, (u, v) in enumerate(coords):  # stage B's sample points
             generic &= bool(((R.distance_to_integer(u) > e) & (R.distance_to_integer(v) > e)).all())
             if k > 0 and opt["mask_rounding"] == "round":
                 sm = R.bilinear_sample(wm[:, k - 1:k], u, v, opt["padding"])
@@ -59,9 +58,14 @@ def reference_objective(s, opt, p_h, dtype):
 
 
 def generic_scene(dtype, preset, opt, p_h, start):
-    for seed in range(start, start + 100):
-        s = synthesis_scene(seed, dtype, H=14, W=20)
-        ref = reference_objective(s, opt, p_h, dtype)
+    """The first seed whose scene is generic (see reference_objective). Every pixel of the objective
+    counts, so float32 (whose margins must cover ~1e-5 px of rounding) takes a smaller scene and a
+    margin of 2e-4 px (as the forward warp's) instead of 1e-3."""
+    size = dict(H=14, W=20) if dtype == torch.float64 else dict(H=10, W=14)
+    e = coord_eps(dtype) if dtype == torch.float64 else 2e-4
+    for seed in range(start, start + 200):
+        s = synthesis_scene(seed, dtype, **size)
+        ref = reference_objective(s, opt, p_h, dtype, e)
         if ref[3]:
             return s, ref
     raise AssertionError("no generic seed found")
@@ -78,9 +82,8 @@ def test_objective(dtype, preset):
     assert obj.direction(0)["warped_image"].shape == s["image_1"].shape
     got = obj.evaluate(np_(s["object_pose_0"]), np_(s["object_pose_1"]), p_h)
     for name in ["reconstruction", "geometric", "smoothness", "translation", "height"]:
-        assert_close(torch.tensor(got[name], dtype=dtype), terms[name], dtype, "term " + name,
-                     float32_tol=SSIM_FLOAT32_TOL if name == "reconstruction" else None)
-    assert_close(torch.tensor(got["total"], dtype=dtype), total, dtype, "total", float32_tol=SSIM_FLOAT32_TOL)
+        assert_close(torch.tensor(got[name], dtype=dtype), terms[name], dtype, "term " + name)
+    assert_close(torch.tensor(got["total"], dtype=dtype), total, dtype, "total")
     grads = obj.backward(0.5)
     want = torch.autograd.grad(0.5 * total, leaves, allow_unused=True)
     for name, g, r in zip(LEAVES + ["height_prior"], grads, want):

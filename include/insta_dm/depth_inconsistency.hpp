@@ -1,0 +1,99 @@
+// insta_dm/depth_inconsistency.hpp: the depth-inconsistency map of paper eq. 17-18,
+//     D^diff = M (.) |D_a - D_b| / (D_a + D_b),
+// D_a the source depth brought into the target frame by warping, D_b the computed (scale-consistent)
+// depth D^sc of the target points (SC-SfMLearner). Per pixel and as a map, with derivatives.
+#pragma once
+
+#include <cmath>
+
+#include "detail/check.hpp"
+#include "parallel.hpp"
+#include "tensor.hpp"
+
+namespace insta_dm {
+
+/// min(|a - b| / (a + b), 1) where a + b > 0; 1 where a + b <= 0 (maximally inconsistent: e.g. a
+/// sample outside the source, a = 0, with b = 0); NaN if a or b is NaN. For positive depths the
+/// value lies in [0, 1) and the clamp (the reference's) is inactive. If given, *dd_da and *dd_db
+/// get the partial derivatives: 2 sign(a - b) b / (a + b)^2 and -2 sign(a - b) a / (a + b)^2, and 0
+/// where the value is 1 by the clamp or by a + b <= 0 (sign(0) = 0).
+template <class T>
+T depth_inconsistency(T a, T b, T* dd_da = nullptr, T* dd_db = nullptr) {
+  using std::abs;
+  const T s = a + b;
+  if (dd_da) *dd_da = T(0);
+  if (dd_db) *dd_db = T(0);
+  if (!(s > T(0))) return s == s ? T(1) : s;  // NaN stays NaN
+  const T q = abs(a - b) / s;
+  if (q > T(1)) return T(1);
+  const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
+  const T g = T(2) * sign / (s * s);
+  if (dd_da) *dd_da = g * b;
+  if (dd_db) *dd_db = -g * a;
+  return q;
+}
+
+/// D^diff of eqs. 17-18 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
+/// optional (undefined: 1). For positive depths this is eq. 17 exactly (the value lies in [0, 1)).
+/// Where Da + Db <= 0 it is 1 (as the per-pixel depth_inconsistency above), and the
+/// clamp at 1 (the reference's) keeps V = 1 - D^diff in [0, 1] for depths of mixed sign. NaN depth
+/// gives NaN. Where M = 0 the output is 0 whatever the depths (holes of a forward warp read 0).
+template <class T>
+void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
+                         const TensorView<const T, 4>& mask, const TensorView<T, 4>& out) {
+  static_assert(std::is_floating_point<T>::value, "depth_inconsistency: T must be float or double");
+  constexpr const char* fn = "depth_inconsistency";
+  detail::check_shape(fn, "depth_a", depth_a, {detail::kAny, detail::kAny, detail::kAny, detail::kAny});
+  const Index B = depth_a.size(0), H = depth_a.size(2), W = depth_a.size(3);
+  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
+  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
+  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
+  detail::check_shape(fn, "out", out, {B, 1, H, W});
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < B * H; ++r) {
+    const Index b = r / H, y = r % H;
+    for (Index x = 0; x < W; ++x) {
+      const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
+      T da, db;
+      out(b, 0, y, x) =
+          m != T(0) ? m * depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db) : T(0);
+    }
+  }
+}
+
+/// The backward of depth_inconsistency: with s = Da + Db,
+///   dD^diff/dDa = 2 M sign(Da - Db) Db / s^2,  dD^diff/dDb = -2 M sign(Da - Db) Da / s^2
+/// times dL/dout, and 0 where M = 0, where s <= 0 and where the clamp at 1 is active. sign(0) = 0.
+template <class T>
+void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const TensorView<const T, 4>& depth_b,
+                                  const TensorView<const T, 4>& mask, const TensorView<const T, 4>& grad_out,
+                                  const TensorView<T, 4>& grad_a, const TensorView<T, 4>& grad_b) {
+  static_assert(std::is_floating_point<T>::value, "depth_inconsistency_backward: T must be float or double");
+  constexpr const char* fn = "depth_inconsistency_backward";
+  detail::check_shape(fn, "depth_a", depth_a, {detail::kAny, detail::kAny, detail::kAny, detail::kAny});
+  const Index B = depth_a.size(0), H = depth_a.size(2), W = depth_a.size(3);
+  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
+  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
+  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
+  detail::check_shape(fn, "grad_out", grad_out, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_a", grad_a, {B, 1, H, W});
+  detail::check_optional_shape(fn, "grad_b", grad_b, {B, 1, H, W});
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < B * H; ++r) {
+    const Index b = r / H, y = r % H;
+    for (Index x = 0; x < W; ++x) {
+      const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
+      T da = T(0), db = T(0);
+      if (m != T(0)) {
+        depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db);
+        const T g = m * grad_out(b, 0, y, x);
+        da *= g;
+        db *= g;
+      }
+      if (grad_a.defined()) grad_a(b, 0, y, x) = da;
+      if (grad_b.defined()) grad_b(b, 0, y, x) = db;
+    }
+  }
+}
+
+}  // namespace insta_dm
