@@ -1,6 +1,7 @@
 // bench_synthesis: forward warp (eq. 3-6) at alpha 2 and 3, and the instance-wise reconstruction
-// (eq. 12-20) with 0, 1, 3 and 8 instances per image; forward and forward + backward; float,
-// B = 4, C = 3, 256x832, 1 and 2 OpenMP threads.
+// (eq. 12-20) with 0, 1, 3 and 8 instances per image; forward and forward + backward; and the
+// library's share of a training step (the objective of eq. 1 for a target and 2 reference frames,
+// 3 instances, forward and backward); float, B = 4, C = 3, 256x832, 1 and 2 OpenMP threads.
 //
 // Inputs look like driving (as in bench_inverse_warp.cpp): a textured image, depth 3..50 m, an
 // ego-motion of ~0.5 m forward with ~0.01 rad rotations, KITTI intrinsics scaled to the size, and
@@ -19,6 +20,7 @@
 #include <vector>
 
 #include <insta_dm/instance_synthesis.hpp>
+#include <insta_dm/objective.hpp>
 #include <insta_dm/warp.hpp>
 
 namespace {
@@ -156,6 +158,49 @@ void BM_InstanceReconstruction(benchmark::State& state) {
   }
 }
 
+/// One training step's library work for a target frame and 2 reference frames (2 pairs): stage A,
+/// stage B and every loss term, forward and backward, 3 instances per image.
+void BM_ObjectiveStep(benchmark::State& state) {
+  const int threads = int(state.range(0));
+  auto& p = problem();
+  constexpr Index N = 3;
+  static SynthesisProblem masks_source(N);
+  Tensor<float, 4> masks = masks_source.warped_masks;
+  std::array<Tensor<float, 2>, 2> ego{p.pose, Tensor<float, 2>({kB, 6})};
+  for (Index b = 0; b < kB; ++b) {
+    Eigen::Matrix<float, 6, 1> xi;
+    for (int j = 0; j < 6; ++j) xi(j) = p.pose(b, j);
+    const auto inv = insta_dm::pose_inverse<float>(xi);
+    for (int j = 0; j < 6; ++j) ego[1](b, j) = inv(j);
+  }
+  Tensor<float, 3> obj({kB, N, 6});
+  for (Index b = 0; b < kB; ++b)
+    for (Index k = 0; k < N; ++k) obj(b, k, 2) = 0.1f;
+  std::array<Tensor<float, 4>, 2> gd{Tensor<float, 4>({kB, 1, kH, kW}), Tensor<float, 4>({kB, 1, kH, kW})};
+  std::array<Tensor<float, 2>, 2> ge{Tensor<float, 2>({kB, 6}), Tensor<float, 2>({kB, 6})};
+  std::array<Tensor<float, 3>, 2> go{Tensor<float, 3>({kB, N, 6}), Tensor<float, 3>({kB, N, 6})};
+  float g_ph = 0;
+  insta_dm::Objective<float> pair[2];  // target with each of the 2 reference frames
+  const insta_dm::SynthesisInputs<float> frames{{p.image.cview(), p.image.cview()},
+                                                {p.depth.cview(), p.depth.cview()},
+                                                {masks.cview(), masks.cview()},
+                                                {ego[0].cview(), ego[1].cview()},
+                                                p.K.cview()};
+  insta_dm::set_num_threads(threads);
+  const auto step = [&] {
+    for (auto& f : pair) {
+      f.warp(frames);
+      f.evaluate({obj.cview(), obj.cview()}, 1.5f);
+      f.backward({{gd[0].view(), gd[1].view()}, {ge[0].view(), ge[1].view()}, {go[0].view(), go[1].view()}, &g_ph});
+    }
+  };
+  step();
+  for (auto _ : state) {
+    step();
+    benchmark::ClobberMemory();
+  }
+}
+
 void forward_warp_args(benchmark::internal::Benchmark* b) {
   b->ArgNames({"alpha", "threads", "backward"});
   for (int bw : {0, 1})
@@ -174,6 +219,7 @@ void synthesis_args(benchmark::internal::Benchmark* b) {
 
 BENCHMARK(BM_ForwardWarp)->Apply(forward_warp_args);
 BENCHMARK(BM_InstanceReconstruction)->Apply(synthesis_args);
+BENCHMARK(BM_ObjectiveStep)->ArgName("threads")->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

@@ -176,6 +176,8 @@ bool set_option(Options& opt, const std::string& key, py::handle v, const char* 
     opt.smoothness = enum_from(kSmoothness, v, fn, k);
   } else if (key == "height_detach_mean_depth") {
     opt.height_detach_mean_depth = bool_from(v, fn, k);
+  } else if (key == "pixel_height") {
+    opt.pixel_height = enum_from(kPixelHeight, v, fn, k);
   } else if (key == "translation_prior_constant") {
     opt.translation_prior_constant = bool_from(v, fn, k);
   } else if (key == "weights") {
@@ -217,6 +219,7 @@ py::dict options_dict(const Options& o) {
                   "photometric"_a = enum_name(kPhotometric, o.photometric), "ssim_gamma"_a = o.ssim_gamma,
                   "smoothness"_a = enum_name(kSmoothness, o.smoothness),
                   "height_detach_mean_depth"_a = o.height_detach_mean_depth,
+                  "pixel_height"_a = enum_name(kPixelHeight, o.pixel_height),
                   "translation_prior_constant"_a = o.translation_prior_constant, "weights"_a = w);
 }
 
@@ -1702,12 +1705,10 @@ py::tuple translation_prior_loss_backward_py(py::object translation, py::object 
   });
 }
 
-py::object height_loss_py(py::object depth, py::object masks, py::object K, double height_prior,
-                          const std::string& pixel_height, bool details, const std::string& preset,
-                          py::object options, py::kwargs kw) {
+py::object height_loss_py(py::object depth, py::object masks, py::object K, double height_prior, bool details,
+                          const std::string& preset, py::object options, py::kwargs kw) {
   constexpr const char* fn = "height_loss";
   const Options opt = make_options(fn, preset, options, kw);
-  const PixelHeight ph = parse_enum(kPixelHeight, pixel_height, fn, "pixel_height");
   DType dt;
   const py::array d = primary_array(fn, "depth", depth, dt);
   const py::array m = float_array(fn, "masks", masks, dt);
@@ -1719,7 +1720,6 @@ py::object height_loss_py(py::object depth, py::object masks, py::object K, doub
     in.masks = view<T, 4>(m, fn, "masks", kBNHW);
     in.K = intrinsics_view<T>(k, in.depth.size(0), fn);
     in.height_prior = T(height_prior);
-    in.pixel_height = ph;
     const Index B = in.masks.size(0), N = in.masks.size(1);
     auto valid = maybe_output<T, 2>(details, {B, N});
     auto heights = maybe_output<T, 2>(details, {B, N});
@@ -1734,11 +1734,10 @@ py::object height_loss_py(py::object depth, py::object masks, py::object K, doub
 }
 
 py::tuple height_loss_backward_py(py::object depth, py::object masks, py::object K, double height_prior,
-                                  double grad_loss, const std::string& pixel_height, bool needs_depth,
-                                  const std::string& preset, py::object options, py::kwargs kw) {
+                                  double grad_loss, bool needs_depth, const std::string& preset, py::object options,
+                                  py::kwargs kw) {
   constexpr const char* fn = "height_loss_backward";
   const Options opt = make_options(fn, preset, options, kw);
-  const PixelHeight ph = parse_enum(kPixelHeight, pixel_height, fn, "pixel_height");
   DType dt;
   const py::array d = primary_array(fn, "depth", depth, dt);
   const py::array m = float_array(fn, "masks", masks, dt);
@@ -1750,7 +1749,6 @@ py::tuple height_loss_backward_py(py::object depth, py::object masks, py::object
     in.masks = view<T, 4>(m, fn, "masks", kBNHW);
     in.K = intrinsics_view<T>(k, in.depth.size(0), fn);
     in.height_prior = T(height_prior);
-    in.pixel_height = ph;
     auto gd = maybe_output<T, 4>(needs_depth, in.depth.shape());
     T g_prior = T(0);
     {
@@ -2002,11 +2000,11 @@ PYBIND11_MODULE(_insta_dm, m) {
         "preset"_a = "paper", "options"_a = py::none(),
         "-> (grad_translation, grad_target_depth, grad_warped_depth); option translation_prior_constant.");
   m.def("height_loss", &height_loss_py, "depth"_a, "masks"_a, "K"_a, "height_prior"_a, py::kw_only(),
-        "pixel_height"_a = "rows_spanned", "details"_a = false, "preset"_a = "paper", "options"_a = py::none(),
-        "L_h of eq. 25 (per-instance form), mean over valid instances. pixel_height 'rows_spanned' | "
-        "'max_minus_min' (reference). details=True: (loss, {'valid', 'pixel_height'}).");
+        "details"_a = false, "preset"_a = "paper", "options"_a = py::none(),
+        "L_h of eq. 25 (per-instance form), mean over valid instances. Options pixel_height 'rows_spanned' "
+        "(paper) | 'max_minus_min' (reference), height_detach_mean_depth. details=True: (loss, {'valid', "
+        "'pixel_height'}).");
   m.def("height_loss_backward", &height_loss_backward_py, "depth"_a, "masks"_a, "K"_a, "height_prior"_a,
-        "grad_loss"_a = 1.0, py::kw_only(), "pixel_height"_a = "rows_spanned", "needs_depth"_a = true,
-        "preset"_a = "paper", "options"_a = py::none(),
-        "-> (grad_depth, grad_height_prior); option height_detach_mean_depth.");
+        "grad_loss"_a = 1.0, py::kw_only(), "needs_depth"_a = true, "preset"_a = "paper", "options"_a = py::none(),
+        "-> (grad_depth, grad_height_prior); options pixel_height, height_detach_mean_depth.");
 }

@@ -1,8 +1,10 @@
-# Shared by scripts/demo.sh and scripts/test.sh (source it, do not run it).
+# Shared by scripts/train.sh and scripts/test.sh (source it, do not run it).
 
 # The Debian 12 packages the build, the tests, the examples and the benchmarks need.
 INSTA_DM_DEBIAN_PACKAGES=(build-essential cmake ninja-build pkg-config libeigen3-dev catch2 meson
-                          libbenchmark-dev libstb-dev libceres-dev)
+                          libbenchmark-dev libstb-dev libceres-dev libcli11-dev
+                          pybind11-dev python3-dev python3-numpy python3-pytest python3-torch
+                          libtorch-dev)
 
 # Installs whichever of the packages above dpkg does not list as installed (nothing to do, and no
 # apt-get, on a rerun). Uses sudo only when not root.
@@ -25,8 +27,9 @@ insta_dm_ensure_packages() {
 
 INSTA_DM_JOBS="${INSTA_DM_JOBS:-$(nproc 2>/dev/null || echo 2)}"
 
-# Configures build/ (Ninja, -O2 with assertions kept, tests, examples and benchmarks on).
-# demo.sh and test.sh share it, so whichever runs second only builds what is missing.
+# Configures build/ (Ninja, -O2 with assertions kept; tests, examples, benchmarks, the Python
+# bindings and the LibTorch training example on).
+# train.sh and test.sh share it, so whichever runs second only builds what is missing.
 insta_dm_configure_cmake() {
   if [[ -f build/CMakeCache.txt ]] && ! grep -q '^CMAKE_GENERATOR:INTERNAL=Ninja$' build/CMakeCache.txt; then
     echo "build/ was configured with another generator than Ninja: remove it (rm -rf build)" >&2
@@ -34,5 +37,6 @@ insta_dm_configure_cmake() {
   fi
   cmake -S . -B build -G Ninja \
     -DCMAKE_BUILD_TYPE=Release -DCMAKE_CXX_FLAGS_RELEASE=-O2 \
-    -DINSTA_DM_BUILD_TESTS=ON -DINSTA_DM_BUILD_EXAMPLES=ON -DINSTA_DM_BUILD_BENCHMARKS=ON
+    -DINSTA_DM_BUILD_TESTS=ON -DINSTA_DM_BUILD_EXAMPLES=ON -DINSTA_DM_BUILD_BENCHMARKS=ON \
+    -DINSTA_DM_BUILD_PYTHON=ON -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON
 }

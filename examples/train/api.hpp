@@ -95,6 +95,9 @@ struct StepLog {
   double lr = 0;
   double loss = 0, reconstruction = 0, geometric = 0, smoothness = 0, translation = 0, height = 0;
   double height_prior = 0;
+  double ego_translation = 0;  ///< mean |t| of the predicted ego-motions (depth units)
+  double obj_translation = 0;  ///< mean |t| of the predicted object motions of valid instances
+  double mean_depth = 0;       ///< mean predicted depth of the target frames
   std::int64_t instances = 0;  ///< instances in the re-arranged Obj-PoseNet batch
   double seconds = 0;          ///< wall time of the step
 };
@@ -105,6 +108,7 @@ struct TrainResult {
   bool stopped_on_nan = false;
   bool evaluated = false;
   EvalResult eval;
+  EvalResult eval_constant;       ///< the same frames scored for a constant depth (a floor to beat)
   double seconds = 0;
 };
 

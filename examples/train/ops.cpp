@@ -233,8 +233,8 @@ struct TranslationLossFn : torch::autograd::Function<TranslationLossFn> {
 };
 
 struct HeightLossFn : torch::autograd::Function<HeightLossFn> {
-  static HeightLossInputs<float> inputs(const variable_list& v, const OpState* st) {
-    return {cview<4>(v[0]), cview<4>(v[1]), cview<3>(v[2]), v[3].item<float>(), st->pixel_height};
+  static HeightLossInputs<float> inputs(const variable_list& v, const OpState*) {
+    return {cview<4>(v[0]), cview<4>(v[1]), cview<3>(v[2]), v[3].item<float>()};
   }
   static variable_list forward(AutogradContext* ctx, OpState* st, Tensor depth, Tensor masks, Tensor K,
                                Tensor height_prior) {

@@ -24,7 +24,6 @@ struct OpState {
   InverseWarpWorkspace inverse_ws;
   InstanceReconstructionWorkspace reconstruction_ws;
   LossWorkspace<float> loss_ws;
-  PixelHeight pixel_height = PixelHeight::rows_spanned;
 };
 
 /// Stage A (eq. 9, 10): forward warp of the source with its depth and P^0_{s->t}; masks are rounded

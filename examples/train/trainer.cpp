@@ -199,6 +199,7 @@ BatchTensors to_tensors(const Batch& b) {
 struct StepResult {
   Tensor loss;
   double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
+  double ego_t = 0, obj_t = 0, mean_depth = 0;
   int64_t obj_instances = 0;
   // For pictures (first sample of the batch).
   std::array<Tensor, 3> depth;
@@ -268,7 +269,19 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
     const Tensor all_t = torch::cat(obj_t), all_s = torch::cat(obj_s);
     r.obj_instances = all_t.size(0);
     if (r.obj_instances > 0) {
-      const Tensor pred = model->obj->forward(all_t, all_s);  // P^k_{t->fw}
+      Tensor pred = model->obj->forward(all_t, all_s);  // P^k_{t->fw}
+      // §3.3: each instance's gradient is normalised by its pixel count (and the number of
+      // instances): weights 1 / pixels_i, scaled to mean 1 so that the step size does not change.
+      {
+        std::vector<Tensor> pixels;
+        for (int d = 0; d < 4; ++d)
+          if (obj_t[static_cast<std::size_t>(d)].size(0) > 0)
+            pixels.push_back((M[kDirections[d][1]].sum({2, 3}) + w_masks[d].sum({2, 3})).index({obj_valid[d]}));
+        const Tensor inv = 1.0 / torch::cat(pixels).clamp_min(1.0).detach();
+        const Tensor scale = (inv / inv.mean()).unsqueeze(1);
+        pred.register_hook([scale](Tensor g) { return g * scale; });
+      }
+      r.obj_t = pred.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
       int64_t at = 0;
       for (int d = 0; d < 4; ++d) {
         const int64_t n = obj_t[static_cast<std::size_t>(d)].size(0);
@@ -332,6 +345,8 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
     for (int f = 0; f < 3; ++f)
       if (counts[f] > 0) L_h = L_h + terms[f] * (static_cast<double>(counts[f]) / static_cast<double>(total));
   }
+  r.ego_t = ego_all.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
+  r.mean_depth = depth[1].mean().item<double>();
   r.loss = w.reconstruction * L_r + w.geometric * L_g + w.smoothness * L_s + w.translation * L_t + w.height * L_h;
   r.rec = L_r.item<double>();
   r.geo = L_g.item<double>();
@@ -497,7 +512,9 @@ class Progress {
   std::chrono::steady_clock::time_point t0_;
 };
 
-const char* kCsvHeader = "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,obj_instances,seconds";
+const char* kCsvHeader =
+    "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,obj_translation,mean_depth,obj_instances,"
+    "seconds";
 
 void prepare_csv(const std::string& path, int64_t first_step) {
   // Keeps the rows of the steps before first_step (a resumed run continues the same file).
@@ -517,10 +534,10 @@ void prepare_csv(const std::string& path, int64_t first_step) {
 
 void append_csv(std::ofstream& f, const StepLog& s) {
   char buf[400];
-  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%lld,%.4f\n",
+  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%lld,%.4f\n",
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
-                s.geometric, s.smoothness, s.translation, s.height, s.height_prior, static_cast<long long>(s.instances),
-                s.seconds);
+                s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation,
+                s.obj_translation, s.mean_depth, static_cast<long long>(s.instances), s.seconds);
   f << buf;
   f.flush();
 }
@@ -550,11 +567,11 @@ bool all_finite(Model& model) {
   return true;
 }
 
-EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames) {
+EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames, EvalResult* constant = nullptr) {
   torch::NoGradGuard ng;
   const bool was_training = model->is_training();
   model->eval();
-  DepthEvaluator ev;
+  DepthEvaluator ev, ev_constant;
   const std::size_t chunk = 8;
   for (std::size_t i = 0; i < frames.size(); i += chunk) {
     std::vector<Tensor> imgs;
@@ -572,9 +589,14 @@ EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames) {
           torch::nn::functional::InterpolateFuncOptions().size(std::vector<int64_t>{H0, W0}).mode(torch::kBilinear).align_corners(false));
       const Tensor depth = (1.0 / d).contiguous();
       ev.add(depth.data_ptr<float>(), fr.depth.data(), fr.object.data(), H0 * W0);
+      if (constant) {
+        const std::vector<float> one(static_cast<std::size_t>(H0 * W0), 1.0f);
+        ev_constant.add(one.data(), fr.depth.data(), fr.object.data(), H0 * W0);
+      }
     }
   }
   if (was_training) model->train();
+  if (constant) *constant = ev_constant.result();
   return ev.result();
 }
 
@@ -692,6 +714,9 @@ TrainResult train_model(const TrainConfig& config) {
     log.translation = r.trans;
     log.height = r.height;
     log.instances = r.obj_instances;
+    log.ego_translation = r.ego_t;
+    log.obj_translation = r.obj_t;
+    log.mean_depth = r.mean_depth;
     bool finite = std::isfinite(loss);
     if (finite) {
       r.loss.backward();
@@ -737,18 +762,32 @@ TrainResult train_model(const TrainConfig& config) {
       if (frames.empty()) {
         if (dc.verbose) std::fprintf(stderr, "== no held-out frames with ground-truth depth: no evaluation\n");
       } else {
-        result.eval = evaluate_model(model, frames);
+        result.eval = evaluate_model(model, frames, &result.eval_constant);
         result.evaluated = true;
         write_text_file(join_path(config.out, "eval.json"), eval_json(result.eval) + "\n");
         const std::string table = format_metrics_table(result.eval);
         write_text_file(join_path(config.out, "eval.txt"), table);
-        if (dc.verbose)
+        if (dc.verbose) {
           std::fprintf(stderr, "== evaluation on %lld held-out frames (median scaling, 80 m cap):\n%s",
                        static_cast<long long>(frames.size()), table.c_str());
+          std::fprintf(stderr, "   (a constant depth scores AbsRel %.4f all, %.4f background, %.4f object)\n",
+                       result.eval_constant.all.abs_rel, result.eval_constant.background.abs_rel,
+                       result.eval_constant.object.abs_rel);
+        }
       }
     }
   }
   result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  if (dc.verbose && result.log.size() >= 20) {
+    const std::size_t n = result.log.size(), k = std::max<std::size_t>(5, n / 10);
+    double a = 0, b = 0;
+    for (std::size_t i = 0; i < k; ++i) {
+      a += result.log[i].loss / double(k);
+      b += result.log[n - k + i].loss / double(k);
+    }
+    std::fprintf(stderr, "== loss: mean %.5f over the first %zu steps, %.5f over the last %zu (%+.1f%%); %.0f s\n", a, k,
+                 b, k, 100.0 * (b - a) / a, result.seconds);
+  }
   return result;
 }
 

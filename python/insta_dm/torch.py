@@ -284,24 +284,22 @@ class TranslationPriorLoss(torch.autograd.Function):
 
 
 class HeightLoss(torch.autograd.Function):
-    """(depth, masks, K, height_prior (0-d tensor), pixel_height, options) -> L_h, eq. 25."""
+    """(depth, masks, K, height_prior (0-d tensor), options) -> L_h, eq. 25."""
 
     @staticmethod
-    def forward(ctx, depth, masks, K, height_prior, pixel_height, options):
+    def forward(ctx, depth, masks, K, height_prior, options):
         ctx.save_for_backward(depth, masks, K, height_prior)
-        ctx.pixel_height = pixel_height
         ctx.options = options
-        return _scalar(_m.height_loss(_np(depth), _np(masks), _np(K), float(height_prior), pixel_height=pixel_height,
-                                      options=options), depth)
+        return _scalar(_m.height_loss(_np(depth), _np(masks), _np(K), float(height_prior), options=options), depth)
 
     @staticmethod
     def backward(ctx, g):
         depth, masks, K, height_prior = ctx.saved_tensors
         need = ctx.needs_input_grad
         gd, gp = _m.height_loss_backward(_np(depth), _np(masks), _np(K), float(height_prior), float(g),
-                                         pixel_height=ctx.pixel_height, needs_depth=need[0], options=ctx.options)
+                                         needs_depth=need[0], options=ctx.options)
         gp = torch.tensor(gp, dtype=height_prior.dtype).reshape(height_prior.shape) if need[3] else None
-        return _t(gd), None, None, gp, None, None
+        return _t(gd), None, None, gp, None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -360,8 +358,7 @@ def translation_prior_loss(translation, target_depth, target_masks, warped_depth
                                       resolve_options(preset, options, **overrides))
 
 
-def height_loss(depth, masks, K, height_prior, *, pixel_height="rows_spanned", preset="paper", options=None,
-                **overrides):
+def height_loss(depth, masks, K, height_prior, *, preset="paper", options=None, **overrides):
     if not isinstance(height_prior, torch.Tensor):
         height_prior = torch.tensor(float(height_prior), dtype=depth.dtype)
-    return HeightLoss.apply(depth, masks, K, height_prior, pixel_height, resolve_options(preset, options, **overrides))
+    return HeightLoss.apply(depth, masks, K, height_prior, resolve_options(preset, options, **overrides))

@@ -370,9 +370,11 @@ def translation_prior_loss(translation, target_depth, target_masks, warped_depth
     return torch.where(valid, err, torch.zeros_like(err)).sum()
 
 
-def height_loss(depth, masks, K, height_prior, opt, pixel_height="rows_spanned"):
+def height_loss(depth, masks, K, height_prior, opt):
     """L_h, eq. 25 in the reference's per-instance form: mean over valid instances of
-    |D_obj^k - f_y p_h / h_k| / mean(D_b); h_k from the rows the mask spans."""
+    |D_obj^k - f_y p_h / h_k| / mean(D_b); h_k from the rows the mask spans (max row - min row,
+    + 1 unless opt["pixel_height"] is the reference's "max_minus_min")."""
+    pixel_height = opt["pixel_height"]
     B, N, H, W = masks.shape
     K = batch_K(K, B)
     mean_d = depth.mean((1, 2, 3))

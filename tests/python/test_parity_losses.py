@@ -186,14 +186,14 @@ def test_translation_prior_loss(dtype, constant):
 @pytest.mark.parametrize("detach", [True, False])
 @pytest.mark.parametrize("pixel_height", ["rows_spanned", "max_minus_min"])
 def test_height_loss(dtype, detach, pixel_height):
-    opt = options(height_detach_mean_depth=detach)
+    opt = options(height_detach_mean_depth=detach, pixel_height=pixel_height)
     _, depth, masks, _, _, K = instance_scene(8, dtype)
     p_h = 0.9
     loss = insta_dm.height_loss(np_(depth), np_(masks), np_(K), p_h, pixel_height=pixel_height,
                                 height_detach_mean_depth=detach)
     ld = hi(depth).requires_grad_()
     lp = torch.tensor(p_h, dtype=torch.float64, requires_grad=True)
-    ref = R.height_loss(ld, hi(masks), hi(K), lp, opt, pixel_height)
+    ref = R.height_loss(ld, hi(masks), hi(K), lp, opt)
     assert_close(torch.tensor(loss, dtype=dtype), ref, dtype, "L_h")
     gd, gp = insta_dm.height_loss_backward(np_(depth), np_(masks), np_(K), p_h, 0.5, pixel_height=pixel_height,
                                            height_detach_mean_depth=detach)
@@ -206,5 +206,9 @@ def test_height_loss(dtype, detach, pixel_height):
 def test_height_loss_without_instances_is_zero(dtype):
     _, depth, masks, _, _, K = instance_scene(9, dtype)
     assert insta_dm.height_loss(np_(depth), np_(masks * 0), np_(K), 0.02) == 0.0
+    # the presets select h_k: rows spanned (paper) or max row - min row (reference)
+    ref = insta_dm.height_loss(np_(depth), np_(masks), np_(K), 0.9, preset="reference")
+    assert ref == insta_dm.height_loss(np_(depth), np_(masks), np_(K), 0.9, pixel_height="max_minus_min")
+    assert ref != insta_dm.height_loss(np_(depth), np_(masks), np_(K), 0.9)
     gd, gp = insta_dm.height_loss_backward(np_(depth), np_(masks * 0), np_(K), 0.02)
     assert not np.any(gd) and gp == 0.0
