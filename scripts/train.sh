@@ -15,8 +15,9 @@
 #   scripts/train.sh eval --checkpoint out/train/checkpoint.pt
 #   scripts/train.sh infer --checkpoint out/train/checkpoint.pt photo.png
 #   scripts/train.sh --help                        # every option
-# Environment: INSTA_DM_JOBS (parallel build jobs, default nproc), OMP_WAIT_POLICY (default
-# PASSIVE: threads sleep instead of spinning, much faster when the cores are shared).
+# Environment: INSTA_DM_JOBS (parallel build jobs, default nproc). On a machine whose cores are busy
+# with other work, OMP_WAIT_POLICY=PASSIVE makes each step several times faster (idle threads
+# sleep instead of spinning); on an idle machine the default is faster.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 root="$(pwd)"
@@ -33,7 +34,6 @@ fi
 echo "== building insta_dm_train (LibTorch: the first build takes several minutes)"
 cmake --build build -j "$INSTA_DM_JOBS" --target insta_dm_train
 
-export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 cmd=train
 case "${1:-}" in
   train | eval | infer | ablation | generate) cmd="$1"; shift ;;

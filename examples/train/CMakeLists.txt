@@ -67,5 +67,7 @@ if(INSTA_DM_BUILD_TORCH_TESTS)
            COMMAND ${CMAKE_COMMAND} -DTRAIN=$<TARGET_FILE:insta_dm_train> -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_test
                    -P ${_tests}/cli_test.cmake)
   set_tests_properties(train_loader train_metrics PROPERTIES LABELS train TIMEOUT 300)
-  set_tests_properties(train_smoke train_cli PROPERTIES LABELS train TIMEOUT 600 RUN_SERIAL TRUE)
+  # Two threads each, run one at a time; passive OpenMP waiting, since CI shares its cores.
+  set_tests_properties(train_smoke train_cli PROPERTIES LABELS train TIMEOUT 600 RUN_SERIAL TRUE
+                       ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
 endif()

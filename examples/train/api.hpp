@@ -57,6 +57,7 @@ struct DataConfig {
   std::int64_t synthetic_frames = 40;
   std::int64_t synthetic_objects = 6;
   std::uint64_t synthetic_seed = 0;
+  int synthetic_supersampling = 1;  ///< s x s rays per pixel for the RGB (anti-aliasing)
   // Evaluation: frames of the val split with ground-truth depth, evenly spaced; 0: all.
   std::int64_t eval_frames = 160;
   bool verbose = true;  ///< print what is loaded or generated

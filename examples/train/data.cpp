@@ -264,7 +264,9 @@ std::string synthetic_dataset_path(const DataConfig& c) {
                 static_cast<long long>(c.height), static_cast<long long>(c.synthetic_scenes),
                 static_cast<long long>(c.synthetic_frames), static_cast<long long>(c.synthetic_objects),
                 static_cast<unsigned long long>(c.synthetic_seed));
-  return (fs::path(cache) / name).string();
+  std::string n = name;
+  if (c.synthetic_supersampling != 1) n += "-aa" + std::to_string(c.synthetic_supersampling);
+  return (fs::path(cache) / n).string();
 }
 
 std::string ensure_synthetic_dataset(const DataConfig& c) {
@@ -283,6 +285,9 @@ std::string ensure_synthetic_dataset(const DataConfig& c) {
   dc.scene.num_objects = c.synthetic_objects;
   dc.num_scenes = c.synthetic_scenes;
   dc.seed = c.synthetic_seed;
+  if (c.synthetic_supersampling < 1 || c.synthetic_supersampling > 8)
+    throw std::invalid_argument("synthetic supersampling must be in [1, 8], got " + std::to_string(c.synthetic_supersampling));
+  dc.write.render.supersampling = c.synthetic_supersampling;
   const std::string tmp = root + ".tmp-" + std::to_string(::getpid());
   fs::remove_all(tmp);
   fs::create_directories(tmp);

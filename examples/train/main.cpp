@@ -35,6 +35,7 @@ struct Cli {
   std::string smoothness, photometric;
   std::vector<double> weights;
   int upsample = 0;
+  double ssim_gamma = -1;
   bool no_augment = false, no_eval = false, quiet = false, no_pictures = false;
   // eval / infer
   std::string checkpoint, json;
@@ -61,6 +62,8 @@ void add_data_options(CLI::App* app, Cli& c, bool with_size) {
   app->add_option("--synthetic-objects", d.synthetic_objects, "synthetic: dynamic objects per scene")
       ->capture_default_str();
   app->add_option("--synthetic-seed", d.synthetic_seed, "synthetic: dataset seed")->capture_default_str();
+  app->add_option("--synthetic-aa", d.synthetic_supersampling, "synthetic: s x s rays per pixel (anti-aliasing)")
+      ->capture_default_str();
   app->add_option("--eval-frames", d.eval_frames, "held-out frames to evaluate (0: all)")->capture_default_str();
 }
 
@@ -82,6 +85,7 @@ void add_train_options(CLI::App* app, Cli& c) {
       ->delimiter(',')
       ->expected(5);
   app->add_option("--upsample", c.upsample, "alpha of the forward warp (default: the preset's)");
+  app->add_option("--ssim-gamma", c.ssim_gamma, "gamma of L_r's paper form: (1 - gamma) L1 + gamma (1 - SSIM) [0.8]");
   app->add_option("--smoothness", c.smoothness, "L_s form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
   app->add_option("--photometric", c.photometric, "L_r form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
   app->add_option("--disparity", t.disparity, "DepthNet output: sigmoid or softplus")
@@ -118,6 +122,7 @@ void finish_train_config(Cli& c) {
   if (!c.photometric.empty())
     t.options.photometric = c.photometric == "reference" ? PhotometricForm::reference : PhotometricForm::paper;
   if (c.upsample != 0) t.options.upsample = c.upsample;
+  if (c.ssim_gamma >= 0) t.options.ssim_gamma = c.ssim_gamma;
   if (!c.weights.empty()) t.options.weights = LossWeights{c.weights[0], c.weights[1], c.weights[2], c.weights[3], c.weights[4]};
   t.variant = parse_variant(c.variant);
   t.data.augment = !c.no_augment;

@@ -117,11 +117,16 @@ PoseNetImpl::PoseNetImpl() {
     convs.push_back(register_module("conv" + std::to_string(i + 1), conv(ch[i], ch[i + 1], k[i], 2, (k[i] - 1) / 2, true)));
   pose_pred = register_module("pose_pred", conv(256, 6, 1, 1, 0, true));
   {
+    // He initialisation (fan-in, ReLU) keeps the features O(1) through the seven layers, so that the
+    // 0.01-scaled output can move at Adam's step size from the first steps (Xavier, as SfMLearner,
+    // shrinks them about 2x per layer and the ego-motion then needs thousands of steps to appear).
     torch::NoGradGuard ng;
-    for (auto& p : named_parameters()) {
-      if (p.value().dim() == 4) torch::nn::init::xavier_uniform_(p.value());
-      else p.value().zero_();
+    for (auto& c : convs) {
+      torch::nn::init::kaiming_normal_(c->weight, 0.0, torch::kFanIn, torch::kReLU);
+      c->bias.zero_();
     }
+    torch::nn::init::xavier_uniform_(pose_pred->weight);
+    pose_pred->bias.zero_();
   }
 }
 
