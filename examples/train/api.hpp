@@ -60,6 +60,7 @@ struct DataConfig {
   int synthetic_supersampling = 1;  ///< s x s rays per pixel for the RGB (anti-aliasing)
   // Evaluation: frames of the val split with ground-truth depth, evenly spaced; 0: all.
   std::int64_t eval_frames = 160;
+  bool load_depth = false;  ///< also load ground-truth depth into batches (TrainConfig::oracle_depth)
   bool verbose = true;  ///< print what is loaded or generated
 };
 
@@ -86,6 +87,8 @@ struct TrainConfig {
   bool progress = true;               ///< progress bar on stderr
   bool write_pictures = true;
   double time_limit_s = 0;            ///< stop (with a checkpoint) after this many seconds; 0: none
+  bool oracle_depth = false;          ///< diagnostics: the ground-truth depth replaces DepthNet's
+                                      ///< (only the pose networks learn): checks the geometry
   bool overfit_batch = false;         ///< debugging: every step uses the first batch (the loss must fall)
   std::int64_t inject_nan_at_step = -1;  ///< testing: the loss of this step becomes NaN
 };

@@ -326,8 +326,11 @@ std::string ensure_synthetic_dataset(const DataConfig& c) {
 struct Dataset::Frame {
   Tensor<float, 3> image;  // (3, H, W) at the network size
   Tensor<float, 3> masks;  // (N, H0, W0) native
+  Tensor<float, 3> depth;  // (1, H, W) ground truth at the network size, or (0, H, W) without
   Eigen::Matrix3d K;       // of the network size
-  std::size_t bytes() const { return sizeof(float) * static_cast<std::size_t>(image.numel() + masks.numel()); }
+  std::size_t bytes() const {
+    return sizeof(float) * static_cast<std::size_t>(image.numel() + masks.numel() + depth.numel());
+  }
 };
 
 namespace {
@@ -431,6 +434,17 @@ std::shared_ptr<const Dataset::Frame> Dataset::frame(std::size_t scene, Index t)
   } else {
     f->masks = Tensor<float, 3>({0, H0, W0});
   }
+  f->depth = Tensor<float, 3>({0, config_.height, config_.width});
+  if (config_.load_depth && !s.depths.empty()) {
+    try {
+      const Tensor<float, 2> d = io::read_npy_tensor<float, 2>(s.depths[static_cast<std::size_t>(t)]);
+      Tensor<float, 3> d3({1, d.shape()[0], d.shape()[1]});
+      std::copy(d.data(), d.data() + d.numel(), d3.data());
+      f->depth = resize_nearest(d3, config_.height, config_.width);
+    } catch (const std::exception& e) {
+      throw std::invalid_argument(e.what());
+    }
+  }
   std::lock_guard<std::mutex> lock(mutex_);
   constexpr std::size_t kMaxCacheBytes = std::size_t(1) << 31;
   if (cached_bytes_ + f->bytes() <= kMaxCacheBytes) {
@@ -492,7 +506,9 @@ Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
   for (int f = 0; f < 3; ++f) {
     b.image[static_cast<std::size_t>(f)].assign(static_cast<std::size_t>(b.B * 3 * HW), 0.0f);
     b.masks[static_cast<std::size_t>(f)].assign(static_cast<std::size_t>(b.B * N * HW), 0.0f);
+    b.depth[static_cast<std::size_t>(f)].clear();
   }
+  b.has_depth = config_.load_depth;
   b.K.assign(static_cast<std::size_t>(b.B * 9), 0.0f);
   for (std::int64_t i = 0; i < b.B; ++i) {
     const std::int64_t id = samples[static_cast<std::size_t>(i)];
@@ -534,6 +550,13 @@ Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
       const Frame& F = *fr[static_cast<std::size_t>(f)];
       const Tensor<float, 3> img = (W2 == W && H2 == H) ? F.image : resize_bilinear(F.image, H2, W2);
       place(img, b.image[static_cast<std::size_t>(f)], 3, 3);
+      if (b.has_depth) {
+        if (F.depth.shape()[0] == 0)
+          throw std::invalid_argument("scene '" + scenes_[smp.scene].name + "' has no depth/*.npy ground truth");
+        auto& dd = b.depth[static_cast<std::size_t>(f)];
+        dd.resize(static_cast<std::size_t>(b.B * HW));
+        place((W2 == W && H2 == H) ? F.depth : resize_nearest(F.depth, H2, W2), dd, 1, 1);
+      }
       if (N == 0) continue;
       const Index n = as.size(), H0 = F.masks.shape()[1], W0 = F.masks.shape()[2];
       Tensor<float, 3> chosen({N, H0, W0});

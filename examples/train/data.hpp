@@ -98,6 +98,8 @@ struct Batch {
   std::array<std::vector<float>, 3> image;  ///< (B, 3, H, W) in [0, 1]
   std::array<std::vector<float>, 3> masks;  ///< (B, N, H, W) 0/1, channel k = the same object
   std::vector<float> K;                     ///< (B, 3, 3)
+  bool has_depth = false;                   ///< DataConfig::load_depth
+  std::array<std::vector<float>, 3> depth;  ///< (B, 1, H, W) ground truth, with has_depth
   std::int64_t instances = 0;               ///< non-empty target channels over the batch
 };
 

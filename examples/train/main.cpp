@@ -18,6 +18,7 @@
 #include <vector>
 
 #include <CLI/CLI.hpp>
+#include <insta_dm/parallel.hpp>
 
 #include "api.hpp"
 #include "data.hpp"
@@ -100,6 +101,8 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_flag("--resume", t.resume, "continue from OUT/checkpoint.pt (same next loss as without the break)");
   app->add_flag("--no-augment", c.no_augment, "no random scale, crop and flip");
   app->add_flag("--overfit-batch", t.overfit_batch, "debugging: train on the first batch only (the loss must fall)");
+  app->add_flag("--oracle-depth", t.oracle_depth,
+                "diagnostics: ground-truth depth instead of DepthNet's (only the pose networks learn)");
   app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");
   app->add_flag("--no-pictures", c.no_pictures, "no PNG pictures");
   app->add_flag("-q,--quiet", c.quiet, "no progress bar and messages");
@@ -155,6 +158,7 @@ int main(int argc, char** argv) {
   infer_cmd->add_option("--threads", c.train.threads, "threads (0: all cores)");
   CLI::App* gen_cmd = app.add_subcommand("generate", "only generate (or find) the synthetic dataset; prints its path");
   add_data_options(gen_cmd, c, true);
+  gen_cmd->add_option("--threads", c.train.threads, "threads of the renderer (0: all cores)");
 
   CLI11_PARSE(app, argc, argv);
   try {
@@ -195,6 +199,7 @@ int main(int argc, char** argv) {
     } else if (gen_cmd->parsed()) {
       finish_train_config(c);
       if (!c.train.data.data.empty()) throw std::invalid_argument("generate: --data makes no sense here");
+      if (c.train.threads > 0) insta_dm::set_num_threads(c.train.threads);
       std::cout << ensure_synthetic_dataset(c.train.data) << "\n";
     }
   } catch (const std::invalid_argument& e) {

@@ -179,7 +179,7 @@ void write_png(const std::string& path, const Tensor& chw) {
 // One training step
 
 struct BatchTensors {
-  std::array<Tensor, 3> image, masks;
+  std::array<Tensor, 3> image, masks, depth;  // depth: ground truth, when loaded
   Tensor K;
   int64_t instances = 0;
 };
@@ -188,6 +188,8 @@ BatchTensors to_tensors(const Batch& b) {
   BatchTensors t;
   for (int f = 0; f < 3; ++f) {
     t.image[f] = torch::from_blob(const_cast<float*>(b.image[f].data()), {b.B, 3, b.H, b.W}).clone();
+    if (b.has_depth)
+      t.depth[f] = torch::from_blob(const_cast<float*>(b.depth[f].data()), {b.B, 1, b.H, b.W}).clone().clamp(0.1, 200.0);
     t.masks[f] = b.N > 0 ? torch::from_blob(const_cast<float*>(b.masks[f].data()), {b.B, b.N, b.H, b.W}).clone()
                          : torch::zeros({b.B, 0, b.H, b.W});
   }
@@ -218,8 +220,9 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
   const bool inst = flags.instances && N > 0;
   StepResult r;
 
-  // 1. Depth of the three frames in one batch.
-  const Tensor D = model->depth->forward(torch::cat({I[0], I[1], I[2]}));
+  // 1. Depth of the three frames in one batch (or the ground truth: --oracle-depth).
+  const Tensor D = bt.depth[0].defined() ? torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]})
+                                         : model->depth->forward(torch::cat({I[0], I[1], I[2]}));
   std::array<Tensor, 3> depth = {D.narrow(0, 0, B), D.narrow(0, B, B), D.narrow(0, 2 * B, B)};
 
   // 2. Ego-motion of both pairs in both orders, one batch: P[f][g] = P^0_{f->g}.
@@ -619,6 +622,7 @@ TrainResult train_model(const TrainConfig& config) {
   TrainResult result;
 
   DataConfig dc = config.data;
+  dc.load_depth = config.oracle_depth;
   Dataset data(dc, flags.instances);
   if (dc.verbose) std::fprintf(stderr, "== data: %s\n", data.describe().c_str());
   fs::create_directories(config.out);

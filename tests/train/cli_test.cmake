@@ -6,8 +6,8 @@ if(NOT TRAIN OR NOT WORK)
 endif()
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK})
-set(common --size 64x32 --synthetic-scenes 2 --synthetic-frames 6 --synthetic-objects 3 --cache ${WORK}/cache
-    --threads 2)
+set(data_opts --synthetic-scenes 2 --synthetic-frames 6 --synthetic-objects 3 --cache ${WORK}/cache --threads 2)
+set(common --size 64x32 ${data_opts})
 
 function(run expect_rc)
   execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
@@ -48,14 +48,14 @@ if(NOT n EQUAL 5)
   message(FATAL_ERROR "log.csv after --resume: expected a header and 4 rows, got ${n} lines")
 endif()
 
-run(0 ${TRAIN} eval ${common} --checkpoint ${WORK}/run/checkpoint.pt --json ${WORK}/eval.json)
+run(0 ${TRAIN} eval ${data_opts} --checkpoint ${WORK}/run/checkpoint.pt --json ${WORK}/eval.json)
 expect_file(${WORK}/eval.json)
 run(0 ${TRAIN} infer --checkpoint ${WORK}/run/checkpoint.pt ${dataset}/image/synth_0001/0000000.png --out ${WORK}/infer)
 expect_file(${WORK}/infer/0000000_depth.png)
 expect_file(${WORK}/infer/0000000_depth.npy)
 
 # Bad input: exit status 2 and a message naming the problem.
-run(2 ${TRAIN} train ${common} --size 10x10 --out ${WORK}/bad)
+run(2 ${TRAIN} train ${data_opts} --size 10x10 --out ${WORK}/bad)
 if(NOT last_err MATCHES "size")
   message(FATAL_ERROR "no clear message for a bad --size:\n${last_err}")
 endif()
