@@ -351,3 +351,25 @@ TEST_CASE("bad input is rejected with the argument, the expected and the given s
   CHECK_THROWS_WITH(inverse_warp_backward<float>(p.inputs(), {g_bad.cview(), {}, {}}, {}, ws),
                     Contains("'grad_out.warped' has shape (2, 1, 4, 5), expected (2, 3, 4, 5)"));
 }
+
+#include <insta_dm/detail/reprojection.hpp>
+
+TEST_CASE("reprojection kernel: identity motion is exact, and it agrees with reproject", "[inverse_warp][convention]") {
+  const Matrix3<double> K = intrinsics_matrix(241.7, 246.3, 204.1, 62.8);
+  const auto id = detail::reprojection_frame<double>(K, K, Matrix3<double>::Identity(), Vector3<double>::Zero());
+  for (double x : {0.0, 17.0, 415.0})
+    for (double y : {0.0, 63.0, 127.0}) {
+      const auto r = detail::reproject_pixel(id, x, y, 7.3, 1e-3);
+      CHECK(r.u == x);  // bit for bit
+      CHECK(r.v == y);
+      CHECK(r.z == 7.3);
+    }
+  Vector6<double> xi;
+  xi << 0.1, -0.05, 0.4, 0.01, -0.02, 0.015;
+  const auto f = detail::reprojection_frame<double>(K, K, euler2mat<double>(xi.tail<3>()), xi.head<3>());
+  const auto r = detail::reproject_pixel(f, 100.0, 50.0, 12.0, 1e-3);
+  const Vector3<double> e = reproject<double>(K, xi, Vector2<double>(100.0, 50.0), 12.0, 1e-3);
+  CHECK(r.u == Approx(e(0)).epsilon(1e-12));
+  CHECK(r.v == Approx(e(1)).epsilon(1e-12));
+  CHECK(r.z == Approx(e(2)).epsilon(1e-12));
+}

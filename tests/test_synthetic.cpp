@@ -642,3 +642,29 @@ TEST_CASE("synthetic: generated scenes hold every kind of object and motion, wit
   CHECK(cars > 20);
   CHECK(entering_or_leaving > 3);
 }
+
+#include <insta_dm/synthetic/random.hpp>
+#include <insta_dm/synthetic/texture.hpp>
+
+TEST_CASE("synthetic: the generator's random stream and textures are deterministic and bounded", "[synthetic]") {
+  Rng a(42), b(42), c(43);
+  for (int i = 0; i < 100; ++i) {
+    const std::uint64_t va = a.next_u64();
+    CHECK(va == b.next_u64());
+    CHECK(va != c.next_u64());
+  }
+  Rng u(7);
+  for (int i = 0; i < 1000; ++i) {
+    const double v = u.uniform();
+    CHECK(v >= 0.0);
+    CHECK(v < 1.0);
+  }
+  // value noise: a function of the point (so textures move rigidly with their surface), in [0, 1]
+  for (int i = 0; i < 200; ++i) {
+    const Eigen::Vector3d p(0.37 * i, -1.3 + 0.11 * i, 2.0 - 0.05 * i);
+    const double n = value_noise(p, 9);
+    CHECK(n == value_noise(p, 9));
+    CHECK(n >= 0.0);
+    CHECK(n <= 1.0);
+  }
+}
