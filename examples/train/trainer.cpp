@@ -491,7 +491,7 @@ class Progress {
     const double frac = double(done) / double(std::max<int64_t>(total_, 1));
     char line[320];
     std::snprintf(line, sizeof line,
-                  "%lld/%lld loss %.4f | r %.4f g %.4f s %.4f t %.4f h %.4f | %.2f it/s ETA %s",
+                  "%lld/%lld loss %.4f | r %.3g g %.3g s %.3g t %.3g h %.3g | %.2f it/s ETA %s",
                   static_cast<long long>(done), static_cast<long long>(total_), s.loss, s.reconstruction, s.geometric,
                   s.smoothness, s.translation, s.height, rate, format_seconds(eta).c_str());
     if (tty_) {
@@ -704,7 +704,16 @@ TrainResult train_model(const TrainConfig& config) {
 
     const bool pictures = config.write_pictures && config.vis_every > 0 && (st.step + 1) % config.vis_every == 0;
     optim.zero_grad();
-    StepResult r = run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
+    StepResult r;
+    std::string failure;
+    try {
+      r = run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
+    } catch (const std::invalid_argument& e) {
+      // The data and the configuration were checked before the first step: what the library
+      // rejects now are non-finite numbers (poses, intrinsics after augmentation, ...).
+      failure = e.what();
+      r.loss = torch::full({}, std::nan(""));
+    }
     double loss = r.loss.item<double>();
     if (st.step == config.inject_nan_at_step) loss = std::nan("");
     StepLog log;
@@ -726,13 +735,15 @@ TrainResult train_model(const TrainConfig& config) {
       r.loss.backward();
       optim.step();
       finite = all_finite(model);
+      if (!finite) failure = "the weights became non-finite in the optimiser step";
     }
     if (!finite) {
       progress.finish_line();
       std::fprintf(stderr,
-                   "insta_dm_train: the loss became NaN/inf at step %lld (L_r %g, L_g %g, L_s %g, L_t %g, L_h %g); "
+                   "insta_dm_train: the loss became NaN/inf at step %lld (L_r %g, L_g %g, L_s %g, L_t %g, L_h %g)%s%s; "
                    "stopping. The last good checkpoint is %s. Try a smaller --lr.\n",
                    static_cast<long long>(st.step), r.rec, r.geo, r.smooth, r.trans, r.height,
+                   failure.empty() ? "" : ": ", failure.c_str(),
                    result.checkpoint.empty() ? "(none written yet)" : result.checkpoint.c_str());
       result.stopped_on_nan = true;
       result.log.push_back(log);

@@ -139,12 +139,17 @@ TEST_CASE("loader: flow + IoU association recovers the objects behind permuted c
   Dataset data2(c2);
   CHECK(data2.association(0).size() == 2);
   CHECK(data2.association(0).channel[1][0] == channel_of(0, 1) - 1);
-  // Without flows ("ids"), the permuted channels do not line up: only C's channel happens to...
+  // "ids" trusts the channel numbers: here they name different objects in consecutive frames
+  // (channel_of(k, t) != channel_of(k, t + 1)), which is why the default uses the flows.
   DataConfig c3 = config_for(root);
   c3.association = "ids";
   Dataset data3(c3);
-  for (Index i = 0; i < data3.num_samples(); ++i)
-    for (const auto& ch : data3.association(i).channel) CHECK(ch.size() == data3.association(i).channel[1].size());
+  for (Index i = 0; i < data3.num_samples(); ++i) {
+    const Association& a = data3.association(i);
+    CHECK(a.channel[0] == a.channel[1]);
+    CHECK(a.channel[2] == a.channel[1]);
+  }
+  CHECK(channel_of(0, 1) != channel_of(0, 2));
 }
 
 TEST_CASE("loader: batches hold the same object in channel k of all three frames", "[loader]") {
@@ -172,7 +177,7 @@ TEST_CASE("loader: batches hold the same object in channel k of all three frames
   CHECK(b.K[0] == Approx(40));
   CHECK(b.K[2] == Approx(23.5));
   CHECK(b.K[5] == Approx(15.5));
-  for (float v : b.image[1]) CHECK((v >= 0.0f && v <= 1.0f));
+  CHECK(std::all_of(b.image[1].begin(), b.image[1].end(), [](float v) { return v >= 0.0f && v <= 1.0f; }));
 }
 
 TEST_CASE("loader: augmentation keeps masks binary and updates K consistently", "[loader]") {
@@ -188,8 +193,10 @@ TEST_CASE("loader: augmentation keeps masks binary and updates K consistently", 
     CHECK(fx >= 40 - 1e-4);
     CHECK(fx <= 40 * 1.15 + 1e-3);
     CHECK(fy >= 40 - 1e-4);
-    for (int f = 0; f < 3; ++f)
-      for (float v : b.masks[static_cast<std::size_t>(f)]) CHECK((v == 0.0f || v == 1.0f));
+    for (int f = 0; f < 3; ++f) {
+      const auto& m = b.masks[static_cast<std::size_t>(f)];
+      CHECK(std::all_of(m.begin(), m.end(), [](float v) { return v == 0.0f || v == 1.0f; }));
+    }
     // The static tiny box C (channel 2) sits at x in [42, 44) of the original image, right of the
     // principal point: after a flip it is left of it. Its centre column u must satisfy
     // (u - cx) / fx ~ (43 - 23.5) / 40 in the original camera (sign flipped by the flip).
