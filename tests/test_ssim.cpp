@@ -2,6 +2,7 @@
 // cross-check, finite differences of the backward, thread determinism, errors.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -183,6 +184,50 @@ TEST_CASE("SSIM: float agrees with double", "[ssim]") {
   ssim<double>(xd.cview(), yd.cview(), od.view(), wsd);
   ssim<float>(xf.cview(), yf.cview(), of.view(), wsf);
   for (Index i = 0; i < od.numel(); ++i) CHECK(of.data()[i] == Approx(od.data()[i]).margin(1e-5));
+}
+
+TEST_CASE("SSIM: float forward and backward are accurate to float rounding, not to the variances' cancellation",
+          "[ssim][precision]") {
+  // The float library against the double library on the same (float-representable) inputs. The
+  // variances box(x^2) - box(x)^2 and the backward's A[G_mx] + 2 x A[G_mxx] cancel; rounded in
+  // float (the former all-float arithmetic) they cost, measured on exactly these inputs, 2.8e-6 in
+  // SSIM and 5.0e-6 in the gradients on [0, 1] images, 2.4e-4 and 3.0e-3 on low-contrast [0.9, 1]
+  // images: every check below fails. With the double accumulator only the final rounding to float
+  // is left, measured: SSIM 3.0e-8 (ulp(1) / 2 = 6e-8) in both cases; gradients 1.8e-7 on [0, 1]
+  // (max |grad| 4.2) and 9.5e-7 on [0.9, 1] (max |grad| 27: ulp(16) / 2 = 9.5e-7).
+  struct Case {
+    double lo, hi, ssim_bound, grad_bound;
+  };
+  for (const Case k : {Case{0.0, 1.0, 1e-7, 5e-7}, Case{0.9, 1.0, 1e-7, 2e-6}}) {
+    const Index B = 2, C = 3, H = 24, W = 31;
+    auto xf = random_images<float>(B, C, H, W, 21, k.lo, k.hi);
+    auto yf = random_images<float>(B, C, H, W, 22, k.lo, k.hi);
+    auto gf = random_images<float>(B, C, H, W, 23, -1, 1);
+    Tensor<double, 4> xd({B, C, H, W}), yd({B, C, H, W}), gd({B, C, H, W});
+    for (Index i = 0; i < xf.numel(); ++i) {
+      xd.data()[i] = xf.data()[i];
+      yd.data()[i] = yf.data()[i];
+      gd.data()[i] = gf.data()[i];
+    }
+    Tensor<float, 4> of({B, C, H, W}), gxf({B, C, H, W}), gyf({B, C, H, W});
+    Tensor<double, 4> od({B, C, H, W}), gxd({B, C, H, W}), gyd({B, C, H, W});
+    SsimWorkspace<float> wsf;
+    SsimWorkspace<double> wsd;
+    ssim<float>(xf.cview(), yf.cview(), of.view(), wsf);
+    ssim<double>(xd.cview(), yd.cview(), od.view(), wsd);
+    ssim_backward<float>(xf.cview(), yf.cview(), gf.cview(), gxf.view(), gyf.view(), wsf);
+    ssim_backward<double>(xd.cview(), yd.cview(), gd.cview(), gxd.view(), gyd.view(), wsd);
+    double e_ssim = 0, e_grad = 0, max_grad = 0;
+    for (Index i = 0; i < od.numel(); ++i) {
+      e_ssim = std::max(e_ssim, std::abs(double(of.data()[i]) - od.data()[i]));
+      e_grad = std::max({e_grad, std::abs(double(gxf.data()[i]) - gxd.data()[i]),
+                         std::abs(double(gyf.data()[i]) - gyd.data()[i])});
+      max_grad = std::max({max_grad, std::abs(gxd.data()[i]), std::abs(gyd.data()[i])});
+    }
+    INFO("images in [" << k.lo << ", " << k.hi << "]: max |grad| " << max_grad);
+    CHECK(e_ssim < k.ssim_bound);
+    CHECK(e_grad < k.grad_bound);
+  }
 }
 
 TEST_CASE("SSIM: 1 and 2 threads give bitwise equal forward and backward", "[ssim][parallel]") {

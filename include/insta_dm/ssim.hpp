@@ -23,6 +23,16 @@
 // (separable: a 3-tap adjoint along columns, then along rows). Then
 //     dL/dx = A[G_mx] + 2 x A[G_mxx] + y A[G_mxy],   dL/dy = A[G_my] + 2 y A[G_myy] + x A[G_mxy].
 //
+// Precision. The variances are differences of box means, s_xx = box(x^2) - mu_x^2, and the
+// backward's dL/dx = A[G_mx] + 2 x A[G_mxx] + ... cancels in the same way (G_mx holds -2 mu_x G_mxx):
+// on [0, 1] images of small local contrast the terms are ~ 1/(s_xx + s_yy + C2) times larger than
+// their sum. So the moments, the SSIM terms, the G maps and the adjoint sums are all accumulated in
+// SsimAccumulator<T> (double for float; T itself for double and wider) and only the results are
+// rounded to T: a float SSIM map and its gradients are then within a few float ulps of the exact
+// values (rounding in float instead costs up to ~2e-4 in SSIM and ~2e-3 in its gradient on
+// low-contrast images: ulp(0.25) / 1e-3). The inputs are read as they are; only the arithmetic is
+// wider.
+//
 // Cost: the forward is one pass (a 3-row vertical sum into a row buffer, then a 3-tap horizontal
 // sum); the backward is two passes through four gradient maps kept in the workspace. Every pixel
 // is computed by the same sequence of operations whatever the thread count, so results are
@@ -48,12 +58,27 @@ struct SsimConstants {
   double c2 = 0.03 * 0.03;  ///< C2
 };
 
+/// The type SSIM of T-valued images is accumulated in (see "Precision" in the file comment):
+/// double for float, T for every other scalar.
+template <class T>
+struct SsimAccumulator {
+  using type = T;
+};
+template <>
+struct SsimAccumulator<float> {
+  using type = double;
+};
+template <class T>
+using ssim_accumulator_t = typename SsimAccumulator<T>::type;
+
 /// Reusable scratch memory of ssim and ssim_backward; keep one per thread of the caller and reuse
-/// it so that no call allocates once the largest batch has been seen.
+/// it so that no call allocates once the largest batch has been seen. Holds accumulator values
+/// (double for float images).
 template <class T>
 struct SsimWorkspace {
-  std::vector<T> rows;   // per OpenMP thread: 10 row buffers of W values
-  std::vector<T> grads;  // backward: the four G maps, 4 x (B, C, H, W)
+  using Acc = ssim_accumulator_t<T>;
+  std::vector<Acc> rows;   // per OpenMP thread: 10 row buffers of W values
+  std::vector<Acc> grads;  // backward: the four G maps, 4 x (B, C, H, W)
 };
 
 namespace detail {
@@ -80,10 +105,11 @@ std::array<Index, 4> check_ssim_pair(const char* fn, const char* name_x, const T
 }
 
 /// The five box means of row `row` of plane (b, c): m[k * W + i] for k = mu_x, mu_y, box(x^2),
-/// box(y^2), box(x y). v is a scratch row buffer of 5 W values.
-template <class T>
+/// box(y^2), box(x y). v is a scratch row buffer of 5 W values. Accumulated in A (the inputs are
+/// converted to A before any arithmetic).
+template <class T, class A = ssim_accumulator_t<T>>
 void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const T, 4>& Y, Index b, Index c,
-                        Index row, Index H, Index W, T* v, T* m) {
+                        Index row, Index H, Index W, A* v, A* m) {
   const Index r0 = reflect_index(row - 1, H), r2 = reflect_index(row + 1, H);
   const T* x0 = &X(b, c, r0, 0);
   const T* x1 = &X(b, c, row, 0);
@@ -92,31 +118,31 @@ void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const 
   const T* y1 = &Y(b, c, row, 0);
   const T* y2 = &Y(b, c, r2, 0);
   const Index sx = X.stride(3), sy = Y.stride(3);
-  T* vx = v;
-  T* vy = v + W;
-  T* vxx = v + 2 * W;
-  T* vyy = v + 3 * W;
-  T* vxy = v + 4 * W;
+  A* vx = v;
+  A* vy = v + W;
+  A* vxx = v + 2 * W;
+  A* vyy = v + 3 * W;
+  A* vxy = v + 4 * W;
   for (Index i = 0; i < W; ++i) {
-    const T a0 = x0[i * sx], a1 = x1[i * sx], a2 = x2[i * sx];
-    const T c0 = y0[i * sy], c1 = y1[i * sy], c2 = y2[i * sy];
+    const A a0 = A(x0[i * sx]), a1 = A(x1[i * sx]), a2 = A(x2[i * sx]);
+    const A c0 = A(y0[i * sy]), c1 = A(y1[i * sy]), c2 = A(y2[i * sy]);
     vx[i] = a0 + a1 + a2;
     vy[i] = c0 + c1 + c2;
     vxx[i] = a0 * a0 + a1 * a1 + a2 * a2;
     vyy[i] = c0 * c0 + c1 * c1 + c2 * c2;
     vxy[i] = a0 * c0 + a1 * c1 + a2 * c2;
   }
-  const T ninth = T(1) / T(9);
+  const A ninth = A(1) / A(9);
   for (int k = 0; k < 5; ++k) {
-    const T* vk = v + k * W;
-    T* mk = m + k * W;
+    const A* vk = v + k * W;
+    A* mk = m + k * W;
     mk[0] = (vk[1] + vk[0] + vk[1]) * ninth;
     for (Index i = 1; i + 1 < W; ++i) mk[i] = (vk[i - 1] + vk[i] + vk[i + 1]) * ninth;
     mk[W - 1] = (vk[W - 2] + vk[W - 1] + vk[W - 2]) * ninth;
   }
 }
 
-/// The four terms of SSIM at one pixel from its box means.
+/// The four terms of SSIM at one pixel from its box means (T: the accumulator type).
 template <class T>
 struct SsimTerms {
   T n1, n2, d1, d2;
@@ -180,21 +206,22 @@ void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, cons
   const auto dims = detail::check_ssim_pair(fn, "x", x, "y", y);
   const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   detail::check_shape(fn, "out", out, {B, C, H, W});
-  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
+  using A = ssim_accumulator_t<T>;
+  const A c1 = static_cast<A>(constants.c1), c2 = static_cast<A>(constants.c2);
   const int threads = max_threads();
   ws.rows.resize(static_cast<std::size_t>(threads) * static_cast<std::size_t>(10 * W));
   const Index rows = B * C * H;
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < rows; ++r) {
     const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * static_cast<std::size_t>(10 * W);
-    T* m = v + 5 * W;
+    A* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * static_cast<std::size_t>(10 * W);
+    A* m = v + 5 * W;
     detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
     T* o = &out(b, c, row, 0);
     const Index so = out.stride(3);
     for (Index i = 0; i < W; ++i) {
-      const detail::SsimTerms<T> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      o[i * so] = t.value();
+      const detail::SsimTerms<A> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+      o[i * so] = static_cast<T>(t.value());
     }
   }
 }
@@ -219,45 +246,48 @@ struct NoPointwiseGrad {
 /// `upstream(b, c, row, col, ssim_value)` (so that a clamp of SSIM downstream needs no second pass),
 /// plus `pointwise(b, c, row, col, x, y)`, a gradient of a pointwise term of x and y added on the
 /// way (the L1 term of the photometric error), and, when `ssim_out` is defined, the SSIM map
-/// written on the way. Shapes checked by the caller.
+/// written on the way. Shapes checked by the caller. All intermediate values are accumulator values
+/// (ssim_accumulator_t<T>); upstream, pointwise and the outputs are in T.
 template <class T, class Upstream, class Pointwise>
 void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, Upstream&& upstream,
                         Pointwise&& pointwise, const TensorView<T, 4>& grad_x, const TensorView<T, 4>& grad_y,
                         SsimWorkspace<T>& ws, const SsimConstants& constants, const TensorView<T, 4>& ssim_out) {
+  using A = ssim_accumulator_t<T>;
   const Index B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
-  const T c1 = static_cast<T>(constants.c1), c2 = static_cast<T>(constants.c2);
+  const A c1 = static_cast<A>(constants.c1), c2 = static_cast<A>(constants.c2);
   const int threads = max_threads();
   const std::size_t row_len = static_cast<std::size_t>(10 * W);
   ws.rows.resize(static_cast<std::size_t>(threads) * row_len);
   const Index plane = H * W, n = B * C * plane;
   ws.grads.resize(static_cast<std::size_t>(4 * n));
-  T* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
+  A* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
   const Index rows = B * C * H;
-  const T ninth = T(1) / T(9);
+  const A ninth = A(1) / A(9);
 
   // 1. dL/d(box means) per pixel, with the 1/9 of the mean folded in.
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < rows; ++r) {
     const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    T* v = ws.rows.data() + static_cast<std::size_t>(thread_index()) * row_len;
-    T* m = v + 5 * W;
+    A* v = ws.rows.data() + static_cast<std::size_t>(thread_index()) * row_len;
+    A* m = v + 5 * W;
     ssim_box_means_row(x, y, b, c, row, H, W, v, m);
     const Index base = r * W;
     T* so = ssim_out.defined() ? &ssim_out(b, c, row, 0) : nullptr;
     const Index sso = ssim_out.defined() ? ssim_out.stride(3) : 0;
     for (Index i = 0; i < W; ++i) {
-      const T mx = m[i], my = m[W + i];
-      const SsimTerms<T> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      const T inv1 = T(1) / t.d1, inv2 = T(1) / t.d2, invD = inv1 * inv2;
-      const T value = t.value();  // as the forward computes it, bit for bit
-      if (so) so[i * sso] = value;
-      const T g = upstream(b, c, row, i, value) * ninth;
-      const T gs = g * value;
-      const T a1 = g * t.n2 * invD, a2 = g * t.n1 * invD, b1 = -gs * inv1, b2 = -gs * inv2;
-      G[base + i] = T(2) * my * (a1 - a2) + T(2) * mx * (b1 - b2);
-      G[n + base + i] = T(2) * mx * (a1 - a2) + T(2) * my * (b1 - b2);
+      const A mx = m[i], my = m[W + i];
+      const SsimTerms<A> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+      const A inv1 = A(1) / t.d1, inv2 = A(1) / t.d2, invD = inv1 * inv2;
+      const A value = t.value();
+      const T value_t = static_cast<T>(value);  // as the forward computes it, bit for bit
+      if (so) so[i * sso] = value_t;
+      const A g = A(upstream(b, c, row, i, value_t)) * ninth;
+      const A gs = g * value;
+      const A a1 = g * t.n2 * invD, a2 = g * t.n1 * invD, b1 = -gs * inv1, b2 = -gs * inv2;
+      G[base + i] = A(2) * my * (a1 - a2) + A(2) * mx * (b1 - b2);
+      G[n + base + i] = A(2) * mx * (a1 - a2) + A(2) * my * (b1 - b2);
       G[2 * n + base + i] = b2;
-      G[3 * n + base + i] = T(2) * a2;
+      G[3 * n + base + i] = A(2) * a2;
     }
   }
 
@@ -265,14 +295,14 @@ void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const 
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < rows; ++r) {
     const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    T* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
-    T* a = v + 5 * W;
+    A* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
+    A* a = v + 5 * W;
     const Index pbase = (r - row) * W;  // start of plane (b, c) in the G maps
     const detail::AdjointRows adj(row, H);
     for (int k = 0; k < 4; ++k) {
-      T* vk = v + k * W;
+      A* vk = v + k * W;
       for (int j = 0; j < adj.count; ++j) {
-        const T* Gj = G + k * n + pbase + adj.rows[j] * W;
+        const A* Gj = G + k * n + pbase + adj.rows[j] * W;
         if (j == 0 && adj.weight[j] == 1)
           for (Index i = 0; i < W; ++i) vk[i] = Gj[i];
         else if (j == 0)
@@ -287,18 +317,19 @@ void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const 
     const T* xr = &x(b, c, row, 0);
     const T* yr = &y(b, c, row, 0);
     const Index sx = x.stride(3), sy = y.stride(3);
-    const T* A_mx = a;
-    const T* A_my = a + W;
-    const T* A_v = a + 2 * W;
-    const T* A_xy = a + 3 * W;
+    const A* A_mx = a;
+    const A* A_my = a + W;
+    const A* A_v = a + 2 * W;
+    const A* A_xy = a + 3 * W;
     T* gx = grad_x.defined() ? &grad_x(b, c, row, 0) : nullptr;
     T* gy = grad_y.defined() ? &grad_y(b, c, row, 0) : nullptr;
     const Index sgx = grad_x.defined() ? grad_x.stride(3) : 0, sgy = grad_y.defined() ? grad_y.stride(3) : 0;
     for (Index i = 0; i < W; ++i) {
       const T xv = xr[i * sx], yv = yr[i * sy];
       const PointwiseGrad<T> e = pointwise(b, c, row, i, xv, yv);
-      if (gx) gx[i * sgx] = A_mx[i] + T(2) * xv * A_v[i] + yv * A_xy[i] + e.dx;
-      if (gy) gy[i * sgy] = A_my[i] + T(2) * yv * A_v[i] + xv * A_xy[i] + e.dy;
+      const A xa = A(xv), ya = A(yv);
+      if (gx) gx[i * sgx] = static_cast<T>(A_mx[i] + A(2) * xa * A_v[i] + ya * A_xy[i] + A(e.dx));
+      if (gy) gy[i * sgy] = static_cast<T>(A_my[i] + A(2) * ya * A_v[i] + xa * A_xy[i] + A(e.dy));
     }
   }
 }

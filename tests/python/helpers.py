@@ -16,13 +16,10 @@ def tol(dtype):
     return 1e-5 if dtype == torch.float32 else 1e-10
 
 
-# SSIM in float32. SSIM's variances are box(x^2) - box(x)^2: on [0, 1] images the cancellation costs
-# ~ulp(0.25) / (s_xx + s_yy + C2) ~ 1e-4 relative, so both the library's float32 SSIM and a float32
-# torch SSIM are only ~1e-5 .. 1e-4 from the exact value (measured: library 6e-5, torch 8e-5 on
-# images of mean 0.5). The float32 bound for SSIM-based quantities is therefore 1e-4, not 1e-5,
-# until ssim.hpp computes the moments of shifted values (e.g. x - x(centre)) or accumulates in
-# double. float64 keeps 1e-10.
-SSIM_FLOAT32_TOL = 1e-4
+# SSIM-based quantities need no looser float32 bound: SSIM's variances box(x^2) - box(x)^2 (and the
+# matching cancellation in its backward) would cost ~ulp(0.25) / (s_xx + s_yy + C2) ~ 1e-4 relative
+# if rounded in float32, but ssim.hpp accumulates float images' moments, SSIM terms and gradient
+# maps in double and rounds only the results (float32 SSIM within ~3e-8 of the exact value).
 
 
 def coord_eps(dtype):
@@ -110,7 +107,7 @@ def hi(t):
     return None if t is None else t.detach().double()
 
 
-def assert_close(lib, ref, dtype, what, mask=None, nonzero=True, float32_tol=None):
+def assert_close(lib, ref, dtype, what, mask=None, nonzero=True):
     """max |lib - ref| <= tol(dtype), over `mask` (bool, broadcastable) if given; `lib` (the
     library's result) must have dtype `dtype`; `ref` (the PyTorch implementation's) is compared in
     float64 and may be None (no gradient: zero)."""
@@ -126,7 +123,7 @@ def assert_close(lib, ref, dtype, what, mask=None, nonzero=True, float32_tol=Non
         both_nan = both_nan[mask.expand_as(both_nan)]
     diff = torch.where(both_nan, torch.zeros_like(diff), diff)
     worst = float(diff.max()) if diff.numel() else 0.0
-    bound = float32_tol if (float32_tol is not None and dtype == torch.float32) else tol(dtype)
+    bound = tol(dtype)
     assert not math.isnan(worst) and worst <= bound, (
         f"{what}: max abs diff {worst:.3e} > {bound:.0e} (max |ref| {float(ref.abs().max()):.3e})")
     if nonzero:

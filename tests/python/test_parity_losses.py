@@ -6,13 +6,7 @@ import torch
 
 import insta_dm
 import reference_impl as R
-from helpers import SSIM_FLOAT32_TOL, DTYPES, PRESETS, hi, np_, options, ref_grads, smooth_field, upstream
-from helpers import assert_close as _assert_close
-
-
-def assert_close(*args, ssim=False, **kw):
-    """SSIM-based quantities get SSIM_FLOAT32_TOL in float32 (see helpers.py)."""
-    return _assert_close(*args, float32_tol=SSIM_FLOAT32_TOL if ssim else None, **kw)
+from helpers import DTYPES, PRESETS, assert_close, hi, np_, options, ref_grads, smooth_field, upstream
 
 
 def images(seed, dtype, B=2, C=3, H=18, W=26, noise=0.05):
@@ -36,16 +30,16 @@ def test_ssim(dtype):
     out = insta_dm.ssim(np_(x), np_(y))
     lx, ly = hi(x).requires_grad_(), hi(y).requires_grad_()
     ref = R.ssim(lx, ly)
-    assert_close(out, ref, dtype, "ssim", ssim=True)
-    assert_close(insta_dm.ssim(np_(x), np_(x)), torch.ones_like(hi(x)), dtype, "ssim(x, x)", ssim=True)
+    assert_close(out, ref, dtype, "ssim")
+    assert_close(insta_dm.ssim(np_(x), np_(x)), torch.ones_like(hi(x)), dtype, "ssim(x, x)")
     g = upstream(x.shape, dtype, 1)
     gx, gy = insta_dm.ssim_backward(np_(x), np_(y), np_(g))
     rx, ry = ref_grads([(ref, hi(g))], [lx, ly])
-    assert_close(gx, rx, dtype, "grad x", ssim=True)
-    assert_close(gy, ry, dtype, "grad y", ssim=True)
+    assert_close(gx, rx, dtype, "grad x")
+    assert_close(gy, ry, dtype, "grad y")
     # other constants
     out = insta_dm.ssim(np_(x), np_(y), c1=1e-3, c2=2e-3)
-    assert_close(out, R.ssim(hi(x), hi(y), 1e-3, 2e-3), dtype, "ssim (c1, c2)", ssim=True)
+    assert_close(out, R.ssim(hi(x), hi(y), 1e-3, 2e-3), dtype, "ssim (c1, c2)")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -56,12 +50,12 @@ def test_photometric_error(dtype, preset):
     out = insta_dm.photometric_error(np_(t), np_(s), preset=preset)
     lt, ls = hi(t).requires_grad_(), hi(s).requires_grad_()
     ref = R.photometric_error(lt, ls, opt)
-    assert_close(out, ref, dtype, "photometric_error", ssim=True)
+    assert_close(out, ref, dtype, "photometric_error")
     g = upstream(ref.shape, dtype, 2)
     gt, gs = insta_dm.photometric_error_backward(np_(t), np_(s), np_(g), preset=preset)
     rt, rs = ref_grads([(ref, hi(g))], [lt, ls])
-    assert_close(gt, rt, dtype, "grad target", ssim=True)
-    assert_close(gs, rs, dtype, "grad synthesized", ssim=True)
+    assert_close(gt, rt, dtype, "grad target")
+    assert_close(gs, rs, dtype, "grad synthesized")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -75,14 +69,14 @@ def test_reconstruction_loss(dtype, preset, gamma):
                                              details=True)
     leaves = [hi(a).requires_grad_() for a in (t, s, w)]
     ref = R.reconstruction_loss(leaves[0], leaves[1], leaves[2], hi(m), opt)
-    assert_close(torch.tensor(loss, dtype=dtype), ref, dtype, "L_r", ssim=True)
-    assert_close(det["photometric_map"], R.photometric_error(hi(t), hi(s), opt), dtype, "photometric map", ssim=True)
+    assert_close(torch.tensor(loss, dtype=dtype), ref, dtype, "L_r")
+    assert_close(det["photometric_map"], R.photometric_error(hi(t), hi(s), opt), dtype, "photometric map")
     gt, gs, gw = insta_dm.reconstruction_loss_backward(np_(t), np_(s), np_(w), np_(m), 0.7, preset=preset,
                                                        ssim_gamma=gamma)
     rt, rs, rw = torch.autograd.grad(0.7 * ref, leaves)
-    assert_close(gt, rt, dtype, "grad target", ssim=True)
-    assert_close(gs, rs, dtype, "grad synthesized", ssim=True)
-    assert_close(gw, rw, dtype, "grad weight", ssim=True)
+    assert_close(gt, rt, dtype, "grad target")
+    assert_close(gs, rs, dtype, "grad synthesized")
+    assert_close(gw, rw, dtype, "grad weight")
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
