@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <limits>
 #include <vector>
 
 #include <insta_dm/depth_inconsistency.hpp>
@@ -37,6 +38,19 @@ TEST_CASE("mask rounding: ceil is round-up, round is torch's half-to-even", "[ma
   CHECK(c.storage() == std::vector<double>{0, 1, 1, 1, 1});
   round_masks<double>(m.view(), MaskRounding::round);
   CHECK(m.storage() == std::vector<double>{0, 0, 0, 1, 1});
+  // round_masks is torch's ceil / round of any value (the released code's) ...
+  CHECK(round_mask_value(1.5, MaskRounding::ceil) == 2.0);
+  // ... while a bilinear sample of a binary mask (stage B), which can land 1 ulp outside [0, 1],
+  // is clamped first: still a binary mask.
+  const double above = std::nextafter(1.0, 2.0), below = -std::numeric_limits<double>::denorm_min();
+  CHECK(round_mask_value(above, MaskRounding::ceil) == 2.0);
+  for (MaskRounding r : {MaskRounding::ceil, MaskRounding::round}) {
+    CHECK(round_sampled_mask(above, r) == 1.0);
+    CHECK(round_sampled_mask(below, r) == 0.0);
+    CHECK_FALSE(std::signbit(round_sampled_mask(below, r)));
+    CHECK(round_sampled_mask(std::nextafter(1.0f, 2.0f), r) == 1.0f);
+    CHECK(round_sampled_mask(0.25, r) == (r == MaskRounding::ceil ? 1.0 : 0.0));
+  }
 }
 
 TEST_CASE("apply_mask and instance_images multiply; the adjoint sums over instances", "[masks]") {

@@ -205,7 +205,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
     if (!(s.r.u > T(fi.x0 - 1) && s.r.u < T(fi.x1 + 1) && s.r.v > T(fi.y0 - 1) && s.r.v < T(fi.y1 + 1))) continue;
     s.active = true;
     s.s = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
-    s.mask = round_mask_value(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
+    s.mask = round_sampled_mask(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
     e.valid += s.mask;
     if (s.mask != T(0)) {
       const bool same = in.warped_depth.stride(2) == in.warped_masks.stride(2) &&

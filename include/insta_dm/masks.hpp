@@ -98,6 +98,14 @@ T round_mask_value(T v, MaskRounding rounding) {
   return rounding == MaskRounding::ceil ? ceil(v) : nearbyint(v);
 }
 
+/// A bilinear sample of a binary mask back to {0, 1} (eq. 15, stage B): clamped to [0, 1] before
+/// round_mask_value. The sample is in [0, 1] in exact arithmetic but can come out 1 ulp above 1
+/// (weights summing to 1 + ulp) or below 0, which ceil would turn into 2 or -0.
+template <class T>
+T round_sampled_mask(T v, MaskRounding rounding) {
+  return round_mask_value(v < T(0) ? T(0) : (v > T(1) ? T(1) : v), rounding);
+}
+
 /// Rounds every value of `masks` in place (eq. 15).
 template <class T>
 void round_masks(const TensorView<T, 4>& masks, MaskRounding rounding) {

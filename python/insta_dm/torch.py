@@ -16,7 +16,25 @@ numpy functions::
 or the Function classes directly (``InverseWarp.apply(image, depth, pose, K, ref_depth, options)``
 with an ``insta_dm.Options``). Gradients flow to every input the library differentiates: images,
 depths, poses, sampled maps, weights, height prior; never to K, masks or valid masks (constants).
+
+The two-stage pair-level engines have torch twins with the numpy classes' methods, whose backward
+is the engines' analytic backward (gradients of both depths, both ego-motions, the object motions
+and, for the objective, the height prior; the images are data there, as in the library)::
+
+    syn = idt.InstanceWiseSynthesis(preset="paper")            # eq. 7-20, both directions
+    warped = syn.warp(img_1, img_2, d_1, d_2, m_1, m_2, p_12, p_21, K)   # stage A: warped[d].warped_image
+    rec = syn.reconstruct(obj_pose_0, obj_pose_1)              # stage B: rec[d].reconstruction, ...
+
+    obj = idt.Objective(preset="reference")                    # eq. 1
+    warped = obj.warp(img_1, img_2, d_1, d_2, m_1, m_2, p_12, p_21, K)
+    terms = obj.evaluate(obj_posenet(warped), ..., height_prior)   # terms.total is differentiable
+    terms.total.backward()
+
+The object poses may depend on the stage-A outputs (the Obj-PoseNet input of eq. 11): the gradient
+reaching ``warped[d].warped_image`` (or ``.warped_depth``) is carried back through the forward warp.
 """
+from collections import namedtuple
+
 import torch
 
 from . import _insta_dm as _m
@@ -27,6 +45,8 @@ __all__ = [
     "inverse_warp", "forward_warp", "instance_reconstruction", "ssim", "photometric_error", "reconstruction_loss",
     "depth_inconsistency", "geometric_consistency_loss", "smoothness_loss", "translation_prior_loss",
     "height_loss", "resolve_options",
+    "InstanceWiseWarp", "InstanceWiseReconstruct", "ObjectiveEvaluate", "InstanceWiseSynthesis", "Objective",
+    "WarpedFrame", "Reconstruction", "ObjectiveTerms", "instance_wise_synthesis", "objective",
 ]
 
 
@@ -362,3 +382,260 @@ def height_loss(depth, masks, K, height_prior, *, preset="paper", options=None, 
     if not isinstance(height_prior, torch.Tensor):
         height_prior = torch.tensor(float(height_prior), dtype=depth.dtype)
     return HeightLoss.apply(depth, masks, K, height_prior, resolve_options(preset, options, **overrides))
+
+
+# ---------------------------------------------------------------------------------------------
+# The pair-level engines: InstanceWiseSynthesis (eq. 7-20) and Objective (eq. 1), both directions.
+#
+# Each engine runs in two stages with the Obj-PoseNet in between, so each is two Functions that
+# share the engine (a fresh one per warp):
+#   InstanceWiseWarp (stage A)   frames -> per direction the forward-warped image, depth, masks, ...
+#   InstanceWiseReconstruct / ObjectiveEvaluate (stage B)   object poses -> reconstruction / terms.
+# Stage B takes the depths and ego-motions as inputs again, and its backward is the engine's
+# backward, which already carries stage B's gradients through the forward warp (stage A) to them.
+# Stage A's backward carries only the gradients that reach its own outputs from elsewhere (the
+# Obj-PoseNet input of eq. 11, a loss on the warped depth) through the forward warp, with the
+# library's forward_warp_backward, as the engine does for them. By linearity the sum is the
+# engine's backward with all upstream gradients at once.
+
+WarpedFrame = namedtuple("WarpedFrame", "background warped_image warped_depth warped_valid warped_masks source_index")
+WarpedFrame.__doc__ = """Stage A of one direction d (source frame d+1, target frame 2-d): background mask M^0
+(eq. 7), forward-warped image I^fw (the Obj-PoseNet input), depth D^fw, valid mask, rounded masks
+M^fw and source index (int32). Differentiable: warped_image, warped_depth."""
+
+Reconstruction = namedtuple("Reconstruction", "reconstruction valid_mask inconsistency weight propagated_masks")
+Reconstruction.__doc__ = """Stage B of one direction: I^ (eq. 14), M^ (eq. 16), D^diff (eq. 19), V (eq. 20),
+the rounded propagated masks (eq. 15). Differentiable: reconstruction, inconsistency, weight."""
+
+ObjectiveTerms = namedtuple("ObjectiveTerms", "reconstruction geometric smoothness translation height total")
+ObjectiveTerms.__doc__ = """The unweighted terms of eq. 1 and the weighted total, 0-d tensors. Only `total` is
+differentiable (the library's backward is that of the total; for one term alone, set the other
+weights to 0 with the `weights` option)."""
+
+_WARP_FIELDS = WarpedFrame._fields
+_REC_FIELDS = Reconstruction._fields
+_TERM_FIELDS = ObjectiveTerms._fields
+_FRAME_NAMES = ("image_1", "image_2", "depth_1", "depth_2", "masks_1", "masks_2", "ego_pose_12", "ego_pose_21", "K")
+
+
+class _Pair:
+    """One warp of a pair: the numpy-level engine (insta_dm.InstanceWiseSynthesis or
+    insta_dm.Objective, which keeps views of the frames' memory) and the frame tensors. `stage_b`
+    names the stage-B evaluation the engine holds now, so that a backward of an older one (several
+    reconstruct/evaluate calls after one warp) first re-runs it."""
+
+    def __init__(self, engine, frames):
+        self.engine = engine
+        self.frames = frames
+        self.versions = tuple(f._version for f in frames)
+        self.stage_b = None
+
+    def check(self, fn):
+        """The engine reads the frames in place: none may have changed since warp()."""
+        for name, f, v in zip(_FRAME_NAMES, self.frames, self.versions):
+            if f._version != v:
+                raise RuntimeError(f"insta_dm.torch: {fn}: '{name}' was modified in place since warp()")
+
+    def ensure(self, token, rerun):
+        self.check("backward")
+        if self.stage_b is not token:
+            rerun()
+            self.stage_b = token
+
+
+def _pair_arg(a, b):
+    """A (direction 0, direction 1) pair of numpy views for the engines' backward, or None."""
+    return None if a is None and b is None else (_np(a), _np(b))
+
+
+class InstanceWiseWarp(torch.autograd.Function):
+    """(pair, image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K) ->
+    the 6 fields of WarpedFrame for direction 0, then for direction 1: stage A of the engine
+    `pair` (a _Pair, see InstanceWiseSynthesis.warp). Gradients of warped_image and warped_depth go
+    through the forward warp (forward_warp_backward) to depth_d and the ego pose of direction d;
+    Options.detach_forward_warp (the reference) gives none. Images, masks and K get none."""
+
+    @staticmethod
+    def forward(ctx, pair, image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K):
+        ctx.set_materialize_grads(False)
+        frames = (image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K)
+        pair.engine.warp(*(_np(t) for t in frames))
+        out = []
+        for d in range(2):
+            D = pair.engine.direction(d)
+            out += [_t(D[k]) for k in _WARP_FIELDS]
+        ctx.save_for_backward(image_1, image_2, depth_1, depth_2, ego_pose_12, ego_pose_21, K,
+                              out[2], out[5], out[8], out[11])  # splatted depth, source index per direction
+        ctx.options = pair.engine.options
+        ctx.mark_non_differentiable(*(out[6 * d + i] for d in range(2) for i in (0, 3, 4, 5)))
+        return tuple(out)
+
+    @staticmethod
+    def backward(ctx, *g):
+        image_1, image_2, depth_1, depth_2, ego_12, ego_21, K, splat_0, index_0, splat_1, index_1 = ctx.saved_tensors
+        need = ctx.needs_input_grad  # (pair, image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_12, ego_21, K)
+        grads = [None] * 10
+        frames = ((image_1, depth_1, ego_12, splat_0, index_0, 3, 7),
+                  (image_2, depth_2, ego_21, splat_1, index_1, 4, 8))
+        for d, (image, depth, ego, splat, index, i_depth, i_ego) in enumerate(frames):
+            g_image, g_depth = g[6 * d + 1], g[6 * d + 2]
+            if (g_image is None and g_depth is None) or not (need[i_depth] or need[i_ego]):
+                continue
+            _, gd, gp = _m.forward_warp_backward(
+                _np(image), _np(depth), _np(ego), _np(K), _np(splat), _np(index), grad_warped=_np(g_image),
+                grad_depth=_np(g_depth), needs_image=False, needs_depth=need[i_depth], needs_pose=need[i_ego],
+                options=ctx.options)
+            grads[i_depth], grads[i_ego] = _t(gd), _t(gp)
+        return tuple(grads)
+
+
+class InstanceWiseReconstruct(torch.autograd.Function):
+    """(pair, depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1) -> the 5
+    fields of Reconstruction for direction 0, then for direction 1: stage B of the
+    InstanceWiseSynthesis engine `pair` after InstanceWiseWarp (the depths and ego poses must be
+    the tensors given to it). object_pose_d = P^k_{t->s} (B, N, 6) of direction d. The backward is
+    InstanceWiseSynthesis.backward: gradients of both depths, ego poses and object poses, through
+    both stages; valid_mask and propagated_masks have none."""
+
+    @staticmethod
+    def forward(ctx, pair, depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1):
+        ctx.set_materialize_grads(False)
+        pair.check("reconstruct")
+        poses = (_np(object_pose_0), _np(object_pose_1))
+        pair.engine.reconstruct(*poses)
+        ctx.token = object()
+        pair.stage_b = ctx.token
+        ctx.pair, ctx.poses = pair, poses
+        out = []
+        for d in range(2):
+            D = pair.engine.direction(d)
+            out += [_t(D[k]) for k in _REC_FIELDS]
+        ctx.save_for_backward(depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1)
+        ctx.mark_non_differentiable(out[1], out[4], out[6], out[9])
+        return tuple(out)
+
+    @staticmethod
+    def backward(ctx, *g):
+        _ = ctx.saved_tensors  # raises if an input was modified in place since the forward
+        need = ctx.needs_input_grad
+        g_rec, g_inc, g_w = (_pair_arg(g[i], g[5 + i]) for i in (0, 2, 3))
+        if not any(need[1:]) or (g_rec is None and g_inc is None and g_w is None):
+            return (None,) * 7
+        pair = ctx.pair
+        pair.ensure(ctx.token, lambda: pair.engine.reconstruct(*ctx.poses))
+        grads = pair.engine.backward(g_rec, g_inc, g_w)
+        return (None,) + tuple(_t(a) if n else None for a, n in zip(grads, need[1:]))
+
+
+class ObjectiveEvaluate(torch.autograd.Function):
+    """(pair, depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1, height_prior)
+    -> the 6 fields of ObjectiveTerms (0-d tensors): stage B and every term of eq. 1 on the
+    Objective engine `pair` after InstanceWiseWarp. Only the total is differentiable; its backward
+    is Objective.backward: gradients of both depths, ego poses, object poses and the height prior
+    (a 0-d tensor)."""
+
+    @staticmethod
+    def forward(ctx, pair, depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1, height_prior):
+        ctx.set_materialize_grads(False)
+        pair.check("evaluate")
+        args = (_np(object_pose_0), _np(object_pose_1), float(height_prior))
+        terms = pair.engine.evaluate(*args)
+        ctx.token = object()
+        pair.stage_b = ctx.token
+        ctx.pair, ctx.args = pair, args
+        ctx.save_for_backward(depth_1, depth_2, ego_pose_12, ego_pose_21, object_pose_0, object_pose_1, height_prior)
+        out = tuple(_scalar(terms[k], depth_1) for k in _TERM_FIELDS)
+        ctx.mark_non_differentiable(*out[:-1])
+        return out
+
+    @staticmethod
+    def backward(ctx, *g):
+        saved = ctx.saved_tensors
+        need = ctx.needs_input_grad
+        g_total = g[-1]
+        if g_total is None or not any(need[1:]):
+            return (None,) * 8
+        pair = ctx.pair
+        pair.ensure(ctx.token, lambda: pair.engine.evaluate(*ctx.args))
+        *grads, g_height = pair.engine.backward(float(g_total))
+        height_prior = saved[-1]
+        g_height = torch.tensor(g_height, dtype=height_prior.dtype).reshape(height_prior.shape) if need[7] else None
+        return (None,) + tuple(_t(a) if n else None for a, n in zip(grads, need[1:7])) + (g_height,)
+
+
+class _PairEngine:
+    _engine = None
+
+    def __init__(self, preset="paper", options=None, **overrides):
+        self.options = resolve_options(preset, options, **overrides)
+        self._pair = None
+
+    def warp(self, image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K):
+        """Stage A for both directions -> (WarpedFrame of direction 0, WarpedFrame of direction 1).
+        Starts a new pair: a fresh engine, so that graphs of earlier warps stay valid."""
+        frames = (image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K)
+        for name, f in zip(_FRAME_NAMES, frames):
+            if not isinstance(f, torch.Tensor):
+                raise TypeError(f"insta_dm.torch.{type(self).__name__}.warp: '{name}' must be a torch.Tensor")
+        self._pair = _Pair(self._engine(options=self.options), frames)
+        out = InstanceWiseWarp.apply(self._pair, *frames)
+        return WarpedFrame(*out[:6]), WarpedFrame(*out[6:])
+
+    def _frames(self, fn):
+        if self._pair is None:
+            raise RuntimeError(f"insta_dm.torch.{type(self).__name__}.{fn}: call warp() first")
+        f = self._pair.frames
+        return f[2], f[3], f[6], f[7]  # depth_1, depth_2, ego_pose_12, ego_pose_21
+
+
+class InstanceWiseSynthesis(_PairEngine):
+    """The torch twin of insta_dm.InstanceWiseSynthesis (eq. 7-20, both directions; direction d
+    synthesises frame 2-d from frame d+1): warp(...) then reconstruct(object_pose_0,
+    object_pose_1), differentiable with respect to depth_1, depth_2, ego_pose_12, ego_pose_21 and
+    the object poses (the engine's analytic backward; images, masks and K are data). Takes
+    preset= / options= / keyword overrides like the functional forms."""
+
+    _engine = _m.InstanceWiseSynthesis
+
+    def reconstruct(self, object_pose_0, object_pose_1):
+        """Stage B with P^k_{t->s} (B, N, 6) of each direction -> (Reconstruction of direction 0,
+        Reconstruction of direction 1)."""
+        out = InstanceWiseReconstruct.apply(self._pair, *self._frames("reconstruct"), object_pose_0, object_pose_1)
+        return Reconstruction(*out[:5]), Reconstruction(*out[5:])
+
+
+class Objective(_PairEngine):
+    """The torch twin of insta_dm.Objective (eq. 1 for a pair, both directions): warp(...) (stage
+    A; the Obj-PoseNet inputs are in the returned frames' warped_image), then
+    evaluate(object_pose_0, object_pose_1, height_prior) -> ObjectiveTerms whose `total` is
+    differentiable with respect to both depths, both ego poses, the object poses and the height
+    prior (Objective.backward; gradients through the warped images, e.g. from the Obj-PoseNet,
+    included). Weights and forms from the options."""
+
+    _engine = _m.Objective
+
+    def evaluate(self, object_pose_0, object_pose_1, height_prior):
+        """Stage B with P^k_{t->s} (B, N, 6) of each direction and the height prior p_h (a float or a
+        0-d tensor) -> ObjectiveTerms."""
+        frames = self._frames("evaluate")
+        if not isinstance(height_prior, torch.Tensor):
+            height_prior = torch.tensor(float(height_prior), dtype=frames[0].dtype)
+        out = ObjectiveEvaluate.apply(self._pair, *frames, object_pose_0, object_pose_1, height_prior)
+        return ObjectiveTerms(*out)
+
+
+def instance_wise_synthesis(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K,
+                            object_pose_0, object_pose_1, *, preset="paper", options=None, **overrides):
+    """Both stages of InstanceWiseSynthesis in one call (object poses that do not depend on stage A)
+    -> ((WarpedFrame, WarpedFrame), (Reconstruction, Reconstruction)), per direction."""
+    syn = InstanceWiseSynthesis(preset, options, **overrides)
+    warped = syn.warp(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K)
+    return warped, syn.reconstruct(object_pose_0, object_pose_1)
+
+
+def objective(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K, object_pose_0,
+              object_pose_1, height_prior, *, preset="paper", options=None, **overrides):
+    """The objective of eq. 1 in one call (object poses that do not depend on stage A) -> ObjectiveTerms."""
+    obj = Objective(preset, options, **overrides)
+    obj.warp(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K)
+    return obj.evaluate(object_pose_0, object_pose_1, height_prior)
