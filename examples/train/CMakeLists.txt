@@ -7,7 +7,8 @@
 #
 # Translation units: LibTorch headers cost ~30-60 s per TU, so only nets.cpp, ops.cpp and
 # trainer.cpp include them (the static library insta_dm_train_lib). main.cpp, data.cpp and the tests
-# see only the LibTorch-free api.hpp / data.hpp / metrics.hpp.
+# see only the LibTorch-free api.hpp / data.hpp / metrics.hpp, except tests/train/ops_test.cpp, which
+# tests the autograd functions of ops.hpp.
 find_package(Torch REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 find_path(INSTA_DM_TRAIN_STB_INCLUDE_DIR stb/stb_image_write.h)
@@ -62,11 +63,19 @@ if(INSTA_DM_BUILD_TORCH_TESTS)
   target_link_libraries(insta_dm_train_smoke_test PRIVATE insta_dm_train_lib ${_catch_main})
   insta_dm_project_warnings(insta_dm_train_smoke_test)
   add_test(NAME train_smoke COMMAND insta_dm_train_smoke_test)
+  # The autograd wrappers (ops.cpp): gradients against central differences and the library's
+  # backward. Includes ops.hpp, so it is the one test TU that pays LibTorch's compile time.
+  add_executable(insta_dm_train_ops_test ${_tests}/ops_test.cpp)
+  target_link_libraries(insta_dm_train_ops_test PRIVATE insta_dm_train_lib ${TORCH_LIBRARIES} ${_catch_main})
+  target_compile_options(insta_dm_train_ops_test PRIVATE ${TORCH_CXX_FLAGS})
+  insta_dm_project_warnings(insta_dm_train_ops_test)
+  add_test(NAME train_ops COMMAND insta_dm_train_ops_test "[ops]")
   # The command line end to end (a tiny run, eval, infer, and bad input).
   add_test(NAME train_cli
            COMMAND ${CMAKE_COMMAND} -DTRAIN=$<TARGET_FILE:insta_dm_train> -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_test
                    -P ${_tests}/cli_test.cmake)
   set_tests_properties(train_loader train_metrics PROPERTIES LABELS train TIMEOUT 300)
+  set_tests_properties(train_ops PROPERTIES LABELS train TIMEOUT 300 ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
   # Two threads each, run one at a time; passive OpenMP waiting, since CI shares its cores.
   set_tests_properties(train_smoke train_cli PROPERTIES LABELS train TIMEOUT 600 RUN_SERIAL TRUE
                        ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
