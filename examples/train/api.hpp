@@ -102,6 +102,7 @@ struct StepLog {
   double ego_translation = 0;  ///< mean |t| of the predicted ego-motions (depth units)
   double obj_translation = 0;  ///< mean |t| of the predicted object motions of valid instances
   double mean_depth = 0;       ///< mean predicted depth of the target frames
+  double valid_fraction = 0;   ///< mean of the valid mask M^ (eq. 16) over the four directions
   std::int64_t instances = 0;  ///< instances in the re-arranged Obj-PoseNet batch
   double seconds = 0;          ///< wall time of the step
 };
@@ -149,6 +150,7 @@ struct AblationConfig {
 struct AblationRow {
   Variant variant;
   EvalResult eval;
+  EvalResult eval_constant;  ///< the same frames scored for a constant depth
   double final_loss = 0;
   double seconds = 0;
 };

@@ -201,7 +201,7 @@ BatchTensors to_tensors(const Batch& b) {
 struct StepResult {
   Tensor loss;
   double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
-  double ego_t = 0, obj_t = 0, mean_depth = 0;
+  double ego_t = 0, obj_t = 0, mean_depth = 0, valid_fraction = 0;
   int64_t obj_instances = 0;
   // For pictures (first sample of the batch).
   std::array<Tensor, 3> depth;
@@ -314,6 +314,7 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
     const Reconstructed rec = instance_reconstruction(ops, I[s], depth[s], depth[t], bgd, P[t][s], w_image[d],
                                                       w_depth[d], w_masks[d], obj_pose[d], K);
     const Tensor weight = flags.geometric ? rec.weight : rec.valid;
+    r.valid_fraction += rec.valid.clamp(0, 1).mean().item<double>() / 4.0;
     L_r = L_r + reconstruction_loss(ops, I[t], rec.image, weight, rec.valid);
     if (flags.geometric && w.geometric != 0) L_g = L_g + geometric_loss(ops, rec.inconsistency, rec.valid);
     if (inst && w.translation != 0) {
@@ -516,8 +517,8 @@ class Progress {
 };
 
 const char* kCsvHeader =
-    "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,obj_translation,mean_depth,obj_instances,"
-    "seconds";
+    "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,obj_translation,mean_depth,"
+    "valid_fraction,obj_instances,seconds";
 
 void prepare_csv(const std::string& path, int64_t first_step) {
   // Keeps the rows of the steps before first_step (a resumed run continues the same file).
@@ -537,10 +538,10 @@ void prepare_csv(const std::string& path, int64_t first_step) {
 
 void append_csv(std::ofstream& f, const StepLog& s) {
   char buf[400];
-  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%lld,%.4f\n",
+  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f\n",
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
                 s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation,
-                s.obj_translation, s.mean_depth, static_cast<long long>(s.instances), s.seconds);
+                s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds);
   f << buf;
   f.flush();
 }
@@ -730,6 +731,7 @@ TrainResult train_model(const TrainConfig& config) {
     log.ego_translation = r.ego_t;
     log.obj_translation = r.obj_t;
     log.mean_depth = r.mean_depth;
+    log.valid_fraction = r.valid_fraction;
     bool finite = std::isfinite(loss);
     if (finite) {
       r.loss.backward();
@@ -898,6 +900,14 @@ std::string format_ablation_table(const std::vector<AblationRow>& rows) {
                   r.seconds);
     os << buf;
   }
+  if (!rows.empty()) {
+    // The same held-out frames scored for a constant depth: what a network that learnt no
+    // structure gets (median scaling makes every constant equivalent).
+    const EvalResult& k = rows.front().eval_constant;
+    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   |\n", "(constant)", "", "", "",
+                  k.all.abs_rel, k.background.abs_rel, k.object.abs_rel);
+    os << buf;
+  }
   return os.str();
 }
 
@@ -914,12 +924,13 @@ std::vector<AblationRow> ablation(const AblationConfig& config) {
     const TrainResult tr = train_model(c);
     if (tr.stopped_on_nan) throw std::runtime_error(std::string("ablation: variant '") + name_of(v) + "' diverged (NaN)");
     if (!tr.evaluated) throw std::invalid_argument("ablation: the data has no held-out frames with ground-truth depth");
-    AblationRow row{v, tr.eval, tr.log.empty() ? 0.0 : tr.log.back().loss, tr.seconds};
+    AblationRow row{v, tr.eval, tr.eval_constant, tr.log.empty() ? 0.0 : tr.log.back().loss, tr.seconds};
     rows.push_back(row);
     json += std::string(rows.size() > 1 ? ",\n" : "") + "  {\"variant\": \"" + name_of(v) + "\", \"eval\": " +
             eval_json(tr.eval) + ", \"final_loss\": " + std::to_string(row.final_loss) + ", \"seconds\": " +
             std::to_string(row.seconds) + "}";
   }
+  if (!rows.empty()) json += ",\n  {\"variant\": \"constant depth\", \"eval\": " + eval_json(rows.front().eval_constant) + "}";
   json += "\n]\n";
   fs::create_directories(config.base.out);
   write_text_file(join_path(config.base.out, "ablation.json"), json);

@@ -54,6 +54,19 @@ run(0 ${TRAIN} infer --checkpoint ${WORK}/run/checkpoint.pt ${dataset}/image/syn
 expect_file(${WORK}/infer/0000000_depth.png)
 expect_file(${WORK}/infer/0000000_depth.npy)
 
+# The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
+run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
+foreach(f ablation.json ablation.txt baseline/eval.json full/eval.json full/log.csv)
+  expect_file(${WORK}/abl/${f})
+endforeach()
+if(NOT last_out MATCHES "baseline .*full .*\\(constant\\)")
+  message(FATAL_ERROR "ablation printed no table with both rows and the constant-depth floor:\n${last_out}")
+endif()
+file(READ ${WORK}/abl/ablation.json abl_json)
+if(NOT abl_json MATCHES "\"variant\": \"full\"" OR NOT abl_json MATCHES "\"variant\": \"constant depth\"")
+  message(FATAL_ERROR "ablation.json lacks a row:\n${abl_json}")
+endif()
+
 # Bad input: exit status 2 and a message naming the problem.
 run(2 ${TRAIN} train ${data_opts} --size 10x10 --out ${WORK}/bad)
 if(NOT last_err MATCHES "size")
