@@ -89,6 +89,8 @@ struct TrainConfig {
   double time_limit_s = 0;            ///< stop (with a checkpoint) after this many seconds; 0: none
   bool oracle_depth = false;          ///< diagnostics: the ground-truth depth replaces DepthNet's
                                       ///< (only the pose networks learn): checks the geometry
+  bool supervised_depth = false;      ///< diagnostics: DepthNet learns the ground-truth depth (scale-
+                                      ///< invariant log loss), no self-supervision: checks network and data
   bool overfit_batch = false;         ///< debugging: every step uses the first batch (the loss must fall)
   std::int64_t inject_nan_at_step = -1;  ///< testing: the loss of this step becomes NaN
 };

@@ -103,6 +103,8 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_flag("--overfit-batch", t.overfit_batch, "debugging: train on the first batch only (the loss must fall)");
   app->add_flag("--oracle-depth", t.oracle_depth,
                 "diagnostics: ground-truth depth instead of DepthNet's (only the pose networks learn)");
+  app->add_flag("--supervised-depth", t.supervised_depth,
+                "diagnostics: DepthNet learns the ground-truth depth (scale-invariant log loss; no pose networks)");
   app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");
   app->add_flag("--no-pictures", c.no_pictures, "no PNG pictures");
   app->add_flag("-q,--quiet", c.quiet, "no progress bar and messages");

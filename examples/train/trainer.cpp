@@ -208,6 +208,25 @@ struct StepResult {
   Tensor ego_only, reconstruction, intermediate, propagated, target_masks, valid, weight;
 };
 
+/// --supervised-depth (diagnostics): DepthNet on the three frames against the ground truth, with
+/// the scale-invariant log loss of Eigen et al. (lambda = 1: per image the variance of
+/// log D - log D_gt over the pixels with 0.1 < D_gt < 80), since a monocular depth is known up to
+/// scale. No pose network and no library operation is involved.
+StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
+  StepResult r;
+  const Tensor D = model->depth->forward(torch::cat({bt.image[0], bt.image[1], bt.image[2]}));
+  const Tensor gt = torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]});
+  const Tensor valid = (gt > 0.1).logical_and(gt < 80).to(torch::kFloat32);
+  const Tensor n = valid.sum({1, 2, 3}).clamp_min(1.0);
+  const Tensor d = (D.log() - gt.log()) * valid;
+  const Tensor mean = d.sum({1, 2, 3}) / n;
+  const Tensor var = (d * d).sum({1, 2, 3}) / n - mean * mean;
+  r.loss = var.mean();
+  r.rec = r.loss.item<double>();
+  r.mean_depth = D.mean().item<double>();
+  return r;
+}
+
 /// The directions (source frame, target frame): frames 0 = t-1, 1 = t, 2 = t+1.
 constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
 
@@ -555,6 +574,7 @@ void validate(const TrainConfig& c) {
   if (c.lr_decay_epochs < 0) bad("--lr-decay-epochs must be >= 0");
   if (c.epoch_size < 0) bad("--epoch-size must be >= 0");
   if (c.vis_every < 0 || c.checkpoint_every < 0) bad("--vis-every and --checkpoint-every must be >= 0");
+  if (c.supervised_depth && c.oracle_depth) bad("--supervised-depth and --oracle-depth exclude each other");
   if (c.out.empty()) bad("--out must not be empty");
   const LossWeights& w = c.options.weights;
   for (double v : {w.reconstruction, w.geometric, w.smoothness, w.translation, w.height})
@@ -623,7 +643,7 @@ TrainResult train_model(const TrainConfig& config) {
   TrainResult result;
 
   DataConfig dc = config.data;
-  dc.load_depth = config.oracle_depth;
+  dc.load_depth = config.oracle_depth || config.supervised_depth;
   Dataset data(dc, flags.instances);
   if (dc.verbose) std::fprintf(stderr, "== data: %s\n", data.describe().c_str());
   fs::create_directories(config.out);
@@ -703,12 +723,14 @@ TrainResult train_model(const TrainConfig& config) {
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[1].options()).lr(lr * config.height_prior_lr_scale);
 
-    const bool pictures = config.write_pictures && config.vis_every > 0 && (st.step + 1) % config.vis_every == 0;
+    const bool pictures = config.write_pictures && !config.supervised_depth && config.vis_every > 0 &&
+                          (st.step + 1) % config.vis_every == 0;
     optim.zero_grad();
     StepResult r;
     std::string failure;
     try {
-      r = run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
+      r = config.supervised_depth ? supervised_depth_step(model, bt)
+                                  : run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
     } catch (const std::invalid_argument& e) {
       // The data and the configuration were checked before the first step: what the library
       // rejects now are non-finite numbers (poses, intrinsics after augmentation, ...).
@@ -758,7 +780,7 @@ TrainResult train_model(const TrainConfig& config) {
     result.log.push_back(log);
     append_csv(csv, log);
     progress.update(log);
-    if (pictures || st.step == config.steps) {
+    if (!config.supervised_depth && (pictures || st.step == config.steps)) {
       last_batch = bt;
       last_pictures = r;
       have_pictures = true;

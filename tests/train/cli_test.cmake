@@ -54,6 +54,14 @@ run(0 ${TRAIN} infer --checkpoint ${WORK}/run/checkpoint.pt ${dataset}/image/syn
 expect_file(${WORK}/infer/0000000_depth.png)
 expect_file(${WORK}/infer/0000000_depth.npy)
 
+# The diagnostic --supervised-depth: DepthNet against the ground truth, evaluated; not with --oracle-depth.
+run(0 ${TRAIN} train ${common} --steps 2 --batch-size 2 --supervised-depth --out ${WORK}/sup)
+expect_file(${WORK}/sup/eval.json)
+run(2 ${TRAIN} train ${common} --steps 2 --supervised-depth --oracle-depth --out ${WORK}/sup2)
+if(NOT last_err MATCHES "--supervised-depth and --oracle-depth")
+  message(FATAL_ERROR "no clear message for --supervised-depth with --oracle-depth:\n${last_err}")
+endif()
+
 # The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
 foreach(f ablation.json ablation.txt baseline/eval.json full/eval.json full/log.csv)
