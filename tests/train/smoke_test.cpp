@@ -77,7 +77,7 @@ TEST_CASE("the complete method trains: finite terms, decreasing loss, pictures, 
   CHECK(r.log.back().geometric > 0);
   const double first = mean(r.log, 0, 5), last = mean(r.log, 35, 5);
   INFO("mean loss of steps 0-4: " << first << ", of steps 35-39: " << last);
-  CHECK(last < 0.95 * first);
+  CHECK(last < 0.9 * first);  // measured: last / first = 0.24
   CHECK(fs::is_regular_file(c.out + "/checkpoint.pt"));
   CHECK(fs::is_regular_file(c.out + "/log.csv"));
   CHECK(fs::is_regular_file(c.out + "/pictures/step_000020.png"));
@@ -86,7 +86,7 @@ TEST_CASE("the complete method trains: finite terms, decreasing loss, pictures, 
   CHECK(fs::is_regular_file(c.out + "/eval.json"));
   CHECK(r.eval.all.images == 4);
   CHECK(r.eval.all.abs_rel > 0);
-  CHECK(std::isfinite(r.eval.all.abs_rel));
+  CHECK(r.eval.all.abs_rel < 1);  // measured: 0.51
   // Round trip: the reloaded checkpoint evaluates exactly as the model at the end of training.
   EvalConfig e;
   e.data = c.data;
