@@ -4,6 +4,7 @@
 // depth D^sc of the target points (SC-SfMLearner). Per pixel and as a map, with derivatives.
 #pragma once
 
+#include <array>
 #include <cmath>
 
 #include "detail/check.hpp"
@@ -33,6 +34,23 @@ T depth_inconsistency(T a, T b, T* dd_da = nullptr, T* dd_db = nullptr) {
   return q;
 }
 
+namespace detail {
+
+/// The shapes shared by depth_inconsistency and its backward: depth_a, depth_b (B, 1, H, W) and an
+/// optional mask of the same shape. Returns (B, H, W).
+template <class T>
+std::array<Index, 3> check_depth_pair(const char* fn, const TensorView<const T, 4>& depth_a,
+                                      const TensorView<const T, 4>& depth_b, const TensorView<const T, 4>& mask) {
+  check_shape(fn, "depth_a", depth_a, {kAny, kAny, kAny, kAny});
+  const Index B = depth_a.size(0), H = depth_a.size(2), W = depth_a.size(3);
+  check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
+  check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
+  check_optional_shape(fn, "mask", mask, {B, 1, H, W});
+  return {B, H, W};
+}
+
+}  // namespace detail
+
 /// D^diff of eqs. 17-18 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
 /// optional (undefined: 1). For positive depths this is eq. 17 exactly (the value lies in [0, 1)).
 /// Where Da + Db <= 0 it is 1 (as the per-pixel depth_inconsistency above), and the
@@ -43,11 +61,8 @@ void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView
                          const TensorView<const T, 4>& mask, const TensorView<T, 4>& out) {
   static_assert(std::is_floating_point<T>::value, "depth_inconsistency: T must be float or double");
   constexpr const char* fn = "depth_inconsistency";
-  detail::check_shape(fn, "depth_a", depth_a, {detail::kAny, detail::kAny, detail::kAny, detail::kAny});
-  const Index B = depth_a.size(0), H = depth_a.size(2), W = depth_a.size(3);
-  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
-  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
-  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
+  const auto dims = detail::check_depth_pair(fn, depth_a, depth_b, mask);
+  const Index B = dims[0], H = dims[1], W = dims[2];
   detail::check_shape(fn, "out", out, {B, 1, H, W});
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < B * H; ++r) {
@@ -70,11 +85,8 @@ void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const T
                                   const TensorView<T, 4>& grad_a, const TensorView<T, 4>& grad_b) {
   static_assert(std::is_floating_point<T>::value, "depth_inconsistency_backward: T must be float or double");
   constexpr const char* fn = "depth_inconsistency_backward";
-  detail::check_shape(fn, "depth_a", depth_a, {detail::kAny, detail::kAny, detail::kAny, detail::kAny});
-  const Index B = depth_a.size(0), H = depth_a.size(2), W = depth_a.size(3);
-  detail::check_shape(fn, "depth_a", depth_a, {B, 1, H, W});
-  detail::check_shape(fn, "depth_b", depth_b, {B, 1, H, W});
-  detail::check_optional_shape(fn, "mask", mask, {B, 1, H, W});
+  const auto dims = detail::check_depth_pair(fn, depth_a, depth_b, mask);
+  const Index B = dims[0], H = dims[1], W = dims[2];
   detail::check_shape(fn, "grad_out", grad_out, {B, 1, H, W});
   detail::check_optional_shape(fn, "grad_a", grad_a, {B, 1, H, W});
   detail::check_optional_shape(fn, "grad_b", grad_b, {B, 1, H, W});
