@@ -100,6 +100,8 @@ const EnumEntry<ObjectMotion> kObjectMotion[] = {{"full", ObjectMotion::full},
                                                  {"translation_only", ObjectMotion::translation_only}};
 const EnumEntry<PhotometricForm> kPhotometric[] = {{"paper", PhotometricForm::paper},
                                                    {"reference", PhotometricForm::reference}};
+const EnumEntry<ReconstructionSupport> kReconstructionSupport[] = {{"window", ReconstructionSupport::window},
+                                                                   {"pixel", ReconstructionSupport::pixel}};
 const EnumEntry<SmoothnessForm> kSmoothness[] = {{"paper", SmoothnessForm::paper},
                                                  {"reference", SmoothnessForm::reference}};
 const EnumEntry<PixelHeight> kPixelHeight[] = {{"rows_spanned", PixelHeight::rows_spanned},
@@ -172,6 +174,8 @@ bool set_option(Options& opt, const std::string& key, py::handle v, const char* 
     opt.photometric = enum_from(kPhotometric, v, fn, k);
   } else if (key == "ssim_gamma") {
     opt.ssim_gamma = double_from(v, fn, k);
+  } else if (key == "reconstruction_support") {
+    opt.reconstruction_support = enum_from(kReconstructionSupport, v, fn, k);
   } else if (key == "smoothness") {
     opt.smoothness = enum_from(kSmoothness, v, fn, k);
   } else if (key == "height_detach_mean_depth") {
@@ -217,6 +221,7 @@ py::dict options_dict(const Options& o) {
                   "mask_rounding"_a = enum_name(kMaskRounding, o.mask_rounding),
                   "object_motion"_a = enum_name(kObjectMotion, o.object_motion),
                   "photometric"_a = enum_name(kPhotometric, o.photometric), "ssim_gamma"_a = o.ssim_gamma,
+                  "reconstruction_support"_a = enum_name(kReconstructionSupport, o.reconstruction_support),
                   "smoothness"_a = enum_name(kSmoothness, o.smoothness),
                   "height_detach_mean_depth"_a = o.height_detach_mean_depth,
                   "pixel_height"_a = enum_name(kPixelHeight, o.pixel_height),

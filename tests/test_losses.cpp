@@ -170,18 +170,87 @@ TEST_CASE("reconstruction loss: sum(V pe) / sum(M) over the batch; empty mask gi
     for (double v : t->storage()) CHECK(v == 0.0);
 }
 
-TEST_CASE("reconstruction_loss_backward matches finite differences (paper form)", "[losses][reconstruction][derivative]") {
-  PhotoProblem p(2, 3, 5, 6, 101);
+TEST_CASE("reconstruction loss counts only pixels whose SSIM window is valid (window support)", "[losses][reconstruction][known]") {
+  // Image 0 (4 x 5): M = 0 at (1, 3) and (3, 0). Each removes the pixels whose 3x3 window (clipped
+  // to the image) contains it; seven pixels are left. Image 1: M = 1 everywhere, and the image
+  // border does not count as invalid: all 20 pixels count.
+  auto I = random_tensor<double, 4>({2, 3, 4, 5}, 201, 0.1, 0.9);
+  auto Ih = random_tensor<double, 4>({2, 3, 4, 5}, 202, 0.1, 0.9);
+  auto V = random_tensor<double, 4>({2, 1, 4, 5}, 203, 0.2, 1.0);
+  Tensor<double, 4> M({2, 1, 4, 5}, 1.0), pe({2, 1, 4, 5});
+  M(0, 0, 1, 3) = 0, M(0, 0, 3, 0) = 0;
+  V(0, 0, 1, 3) = 0, V(0, 0, 3, 0) = 0;
+  const int counted[7][2] = {{0, 0}, {0, 1}, {1, 0}, {1, 1}, {3, 2}, {3, 3}, {3, 4}};
   LossWorkspace<double> ws;
-  Options opt;  // paper, gamma = 0.8
-  const auto f = [&]() { return reconstruction_loss<double>(p.inputs(), ws, opt); };
-  Tensor<double, 4> gI({2, 3, 5, 6}), gIh({2, 3, 5, 6}), gV({2, 1, 5, 6});
-  const double g = 1.7;
-  reconstruction_loss_backward<double>(p.inputs(), g, {gI.view(), gIh.view(), gV.view()}, ws, opt);
-  const auto fg = [&]() { return g * f(); };
-  check_gradient(p.target, gI, fg);
-  check_gradient(p.synth, gIh, fg);
-  check_gradient(p.weight, gV, fg);
+  Options opt;
+  REQUIRE(opt.reconstruction_support == ReconstructionSupport::window);  // the default (paper)
+  const double L = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
+  double num = 0;
+  for (const auto& yx : counted) num += V(0, 0, yx[0], yx[1]) * pe(0, 0, yx[0], yx[1]);
+  for (Index y = 0; y < 4; ++y)
+    for (Index x = 0; x < 5; ++x) num += V(1, 0, y, x) * pe(1, 0, y, x);
+  CHECK(L == Approx(num / (7 + 20)).epsilon(1e-13));
+  // The pixel support (reference) counts all 18 + 20 valid pixels.
+  double all = 0;
+  for (Index b = 0; b < 2; ++b)
+    for (Index y = 0; y < 4; ++y)
+      for (Index x = 0; x < 5; ++x) all += V(b, 0, y, x) * pe(b, 0, y, x);
+  opt.reconstruction_support = ReconstructionSupport::pixel;
+  CHECK(reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt) ==
+        Approx(all / 38).epsilon(1e-13));
+  // Without an SSIM term (gamma = 0) pe reads no neighbour, and the window support is the pixel one.
+  opt.reconstruction_support = ReconstructionSupport::window;
+  opt.ssim_gamma = 0;
+  const double L1 = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
+  all = 0;
+  for (Index b = 0; b < 2; ++b)
+    for (Index y = 0; y < 4; ++y)
+      for (Index x = 0; x < 5; ++x) all += V(b, 0, y, x) * pe(b, 0, y, x);
+  CHECK(L1 == Approx(all / 38).epsilon(1e-13));
+  // The reference form always has an SSIM term.
+  opt = Options::reference();
+  opt.reconstruction_support = ReconstructionSupport::window;
+  const double Lref = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
+  num = 0;
+  for (const auto& yx : counted) num += V(0, 0, yx[0], yx[1]) * pe(0, 0, yx[0], yx[1]);
+  for (Index y = 0; y < 4; ++y)
+    for (Index x = 0; x < 5; ++x) num += V(1, 0, y, x) * pe(1, 0, y, x);
+  CHECK(Lref == Approx(num / 27).epsilon(1e-13));
+  // No pixel with a valid window: 0 and zero gradients.
+  Tensor<double, 4> sparse({1, 1, 4, 5}, 1.0), Vs({1, 1, 4, 5}, 0.5);
+  sparse(0, 0, 1, 1) = 0, sparse(0, 0, 1, 3) = 0, sparse(0, 0, 3, 1) = 0, sparse(0, 0, 3, 4) = 0;
+  auto I1 = random_tensor<double, 4>({1, 3, 4, 5}, 204, 0.1, 0.9), Ih1 = random_tensor<double, 4>({1, 3, 4, 5}, 205, 0.1, 0.9);
+  opt = Options{};
+  CHECK(reconstruction_loss<double>({I1.cview(), Ih1.cview(), Vs.cview(), sparse.cview()}, ws, opt) == 0.0);
+  Tensor<double, 4> gI({1, 3, 4, 5}, 9.0), gIh({1, 3, 4, 5}, 9.0), gV({1, 1, 4, 5}, 9.0);
+  reconstruction_loss_backward<double>({I1.cview(), Ih1.cview(), Vs.cview(), sparse.cview()}, 1.0,
+                                       {gI.view(), gIh.view(), gV.view()}, ws, opt);
+  for (auto* t : {&gI, &gIh, &gV})
+    for (double v : t->storage()) CHECK(v == 0.0);
+}
+
+TEST_CASE("reconstruction_loss_backward matches finite differences (paper form)", "[losses][reconstruction][derivative]") {
+  for (ReconstructionSupport support : {ReconstructionSupport::window, ReconstructionSupport::pixel}) {
+    INFO("support " << (support == ReconstructionSupport::window ? "window" : "pixel"));
+    PhotoProblem p(2, 3, 5, 6, 101);
+    LossWorkspace<double> ws;
+    Options opt;  // paper, gamma = 0.8
+    opt.reconstruction_support = support;
+    const auto f = [&]() { return reconstruction_loss<double>(p.inputs(), ws, opt); };
+    Tensor<double, 4> gI({2, 3, 5, 6}), gIh({2, 3, 5, 6}), gV({2, 1, 5, 6});
+    const double g = 1.7;
+    reconstruction_loss_backward<double>(p.inputs(), g, {gI.view(), gIh.view(), gV.view()}, ws, opt);
+    const auto fg = [&]() { return g * f(); };
+    check_gradient(p.target, gI, fg);
+    check_gradient(p.synth, gIh, fg);
+    check_gradient(p.weight, gV, fg);
+    // The window support drops some valid pixels of this mask (80% valid): their V gets no gradient.
+    if (support == ReconstructionSupport::window) {
+      Index dropped = 0;
+      for (Index i = 0; i < gV.numel(); ++i) dropped += p.valid.data()[i] > 0 && gV.data()[i] == 0.0;
+      CHECK(dropped > 0);
+    }
+  }
 }
 
 TEST_CASE("reconstruction_loss_backward matches finite differences (reference form)", "[losses][reconstruction][derivative]") {
@@ -190,13 +259,16 @@ TEST_CASE("reconstruction_loss_backward matches finite differences (reference fo
   p.synth(0, 0, 1, 1) = p.target(0, 0, 1, 1) + 1.4;
   p.synth(1, 2, 4, 5) = p.target(1, 2, 4, 5) - 1.3;
   LossWorkspace<double> ws;
-  const Options opt = Options::reference();
+  Options opt = Options::reference();
+  for (ReconstructionSupport support : {ReconstructionSupport::pixel, ReconstructionSupport::window}) {
+  opt.reconstruction_support = support;
   const auto f = [&]() { return reconstruction_loss<double>(p.inputs(), ws, opt); };
   Tensor<double, 4> gI({2, 3, 5, 6}), gIh({2, 3, 5, 6}), gV({2, 1, 5, 6});
   reconstruction_loss_backward<double>(p.inputs(), 1.0, {gI.view(), gIh.view(), gV.view()}, ws, opt);
   check_gradient(p.target, gI, f);
   check_gradient(p.synth, gIh, f);
   check_gradient(p.weight, gV, f);
+  }
 }
 
 TEST_CASE("photometric_error_backward matches finite differences in both forms", "[losses][reconstruction][derivative]") {

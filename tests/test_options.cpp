@@ -17,6 +17,7 @@ TEST_CASE("paper preset is the default and follows the paper", "[options][conven
   CHECK(p.photometric == PhotometricForm::paper);
   CHECK(p.ssim_gamma == 0.8);
   CHECK(p.smoothness == SmoothnessForm::paper);
+  CHECK(p.reconstruction_support == ReconstructionSupport::window);
   CHECK(p.pixel_height == PixelHeight::rows_spanned);
   CHECK(p.min_depth == 1e-3);
   CHECK(p.weights.reconstruction == 1.0);
@@ -40,6 +41,7 @@ TEST_CASE("reference preset reproduces the released code's choices", "[options][
   CHECK(r.object_motion == ObjectMotion::translation_only);
   CHECK(r.photometric == PhotometricForm::reference);
   CHECK(r.smoothness == SmoothnessForm::reference);
+  CHECK(r.reconstruction_support == ReconstructionSupport::pixel);
   CHECK(r.pixel_height == PixelHeight::max_minus_min);
   CHECK(r.weights.reconstruction == 2.0);
   CHECK(r.weights.geometric == 1.0);

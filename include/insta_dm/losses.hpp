@@ -4,7 +4,7 @@
 // mini-batch re-arrangement build on these.
 //
 //   photometric_error        per-pixel photometric map of eq. 21 (paper or reference form)
-//   reconstruction_loss      L_r, eq. 21: sum(V * pe) / sum(M)
+//   reconstruction_loss      L_r, eq. 21: sum(E V pe) / sum(E M), E the SSIM-window support
 //   depth_inconsistency      D^diff of eqs. 17-18: M * min(|Da - Db| / (Da + Db), 1)
 //   geometric_consistency_loss  L_g, eq. 22: sum(M * D^diff) / sum(M)
 //   smoothness_loss          L_s, eq. 23 (paper or reference form)
@@ -61,6 +61,7 @@ struct LossWorkspace {
   SsimWorkspace<T> ssim;
   std::vector<T> ssim_map;   // (B, C, H, W)
   std::vector<T> pixel;      // (B, 1, H, W)
+  std::vector<T> support;    // (B, 1, H, W): E of reconstruction_loss
   std::vector<T> edge;       // 2 x (B, 1, H, W): the edge weights of L_s
   std::vector<T> rows;       // per OpenMP thread: one row of W values
   std::vector<double> row_sums;
@@ -109,6 +110,25 @@ double mask_sum(const TensorView<const T, 4>& mask, std::vector<double>& row_sum
     const Index b = r / H, y = r % H;
     double s = 0;
     for (Index x = 0; x < W; ++x) s += double(mask(b, 0, y, x));
+    row_sums[static_cast<std::size_t>(r)] = s;
+  }
+  double total = 0;
+  sum_rows(row_sums, 0, B * H, 1, &total);
+  return total;
+}
+
+/// sum(E M) over the batch, E a (B, 1, H, W) 0/1 map; mask_sum(M) when E is undefined.
+template <class T>
+double support_sum(const TensorView<const T, 4>& mask, const TensorView<const T, 4>& E, std::vector<double>& row_sums) {
+  if (!E.defined()) return mask_sum(mask, row_sums);
+  const Index B = mask.size(0), H = mask.size(2), W = mask.size(3);
+  row_sums.resize(static_cast<std::size_t>(B * H));
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < B * H; ++r) {
+    const Index b = r / H, y = r % H;
+    double s = 0;
+    for (Index x = 0; x < W; ++x)
+      if (E(b, 0, y, x) != T(0)) s += double(mask(b, 0, y, x));
     row_sums[static_cast<std::size_t>(r)] = s;
   }
   double total = 0;
@@ -283,11 +303,50 @@ std::array<Index, 4> check_reconstruction_inputs(const char* fn, const Reconstru
   return dims;
 }
 
+/// Whether L_r restricts M^ to the pixels whose whole SSIM window is valid: only when pe has an SSIM
+/// term (the reference form always, the paper form when gamma > 0).
+inline bool uses_window_support(const Options& opt) {
+  return opt.reconstruction_support == ReconstructionSupport::window &&
+         (opt.photometric == PhotometricForm::reference || opt.ssim_gamma > 0.0);
+}
+
+/// E of reconstruction_loss, (B, 1, H, W) in ws.support: E(x) = 1 when M(y) > 0 for every y of the
+/// 3x3 window around x that lies in the image (SSIM reflects at the border, so it reads no other
+/// pixel), else 0. Undefined (E = 1 everywhere) when !uses_window_support(opt).
+template <class T>
+TensorView<const T, 4> reconstruction_support(const TensorView<const T, 4>& valid, LossWorkspace<T>& ws,
+                                              const Options& opt) {
+  if (!uses_window_support(opt)) return {};
+  const Index B = valid.size(0), H = valid.size(2), W = valid.size(3);
+  const TensorView<T, 4> E = workspace_view(ws.support, B, 1, H, W);
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index row = 0; row < B * H; ++row) {
+    const Index b = row / H, y = row % H;
+    const Index y0 = std::max<Index>(y - 1, 0), y1 = std::min<Index>(y + 1, H - 1);
+    for (Index x = 0; x < W; ++x) {
+      const Index x0 = std::max<Index>(x - 1, 0), x1 = std::min<Index>(x + 1, W - 1);
+      bool all = true;
+      for (Index v = y0; v <= y1 && all; ++v)
+        for (Index u = x0; u <= x1; ++u)
+          if (!(valid(b, 0, v, u) > T(0))) {
+            all = false;
+            break;
+          }
+      E(b, 0, y, x) = all ? T(1) : T(0);
+    }
+  }
+  return TensorView<const T, 4>(E.data(), E.shape());
+}
+
 }  // namespace detail
 
-/// L_r of eq. 21 over the batch: sum_x V(x) pe(x) / sum_x M(x), pe of photometric_error, sums over
-/// every pixel of every image of the batch; 0 when sum(M) <= 0. Pixels with V = 0 are skipped.
-/// @param[out] photometric_map optional (B, 1, H, W): pe.
+/// L_r of eq. 21 over the batch: sum_x E(x) V(x) pe(x) / sum_x E(x) M(x), pe of photometric_error,
+/// sums over every pixel of every image of the batch; 0 when the normaliser is <= 0. E selects the
+/// pixels L_r counts (Options::reconstruction_support): by default E(x) = 1 when M > 0 on the whole
+/// SSIM window of x, else 0, so that no SSIM value that read an out-of-view sample enters L_r; with
+/// ReconstructionSupport::pixel (reference), or when pe has no SSIM term, E = 1: sum(V pe) / sum(M).
+/// Pixels with E V = 0 are skipped.
+/// @param[out] photometric_map optional (B, 1, H, W): pe (on every pixel).
 template <class T>
 double reconstruction_loss(const ReconstructionInputs<T>& in, LossWorkspace<T>& ws, const Options& opt = {},
                            const TensorView<T, 4>& photometric_map = {}) {
@@ -296,6 +355,7 @@ double reconstruction_loss(const ReconstructionInputs<T>& in, LossWorkspace<T>& 
   const auto dims = detail::check_reconstruction_inputs(fn, in, opt);
   const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   detail::check_optional_shape(fn, "photometric_map", photometric_map, {B, 1, H, W});
+  const TensorView<const T, 4> E = detail::reconstruction_support(in.valid, ws, opt);
   const TensorView<T, 4> S = detail::workspace_view(ws.ssim_map, B, C, H, W);
   ssim<T>(in.target, in.synthesized, S, ws.ssim);
   const T gamma = static_cast<T>(opt.ssim_gamma);
@@ -309,6 +369,7 @@ double reconstruction_loss(const ReconstructionInputs<T>& in, LossWorkspace<T>& 
     double sw = 0, sm = 0;
     for (Index x = 0; x < W; ++x) {
       if (photometric_map.defined()) photometric_map(b, 0, y, x) = pe[x];
+      if (E.defined() && E(b, 0, y, x) == T(0)) continue;
       const T w = in.weight(b, 0, y, x);
       if (w != T(0)) sw += double(w) * double(pe[x]);
       sm += double(in.valid(b, 0, y, x));
@@ -321,8 +382,8 @@ double reconstruction_loss(const ReconstructionInputs<T>& in, LossWorkspace<T>& 
   return tot[1] > 0 ? tot[0] / tot[1] : 0.0;
 }
 
-/// The backward of reconstruction_loss: dL_r/dV = pe / sum(M), dL_r/dpe = V / sum(M), then through
-/// photometric_error to the target and the synthesized image. All zero when sum(M) <= 0.
+/// The backward of reconstruction_loss: dL_r/dV = E pe / sum(E M), dL_r/dpe = E V / sum(E M), then
+/// through photometric_error to the target and the synthesized image. All zero when sum(E M) <= 0.
 template <class T>
 void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss,
                                   const ReconstructionGradInputs<T>& grad_in, LossWorkspace<T>& ws,
@@ -336,7 +397,8 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
   detail::check_optional_shape(fn, "grad_in.weight", grad_in.weight, {B, 1, H, W});
   const bool want_images = grad_in.target.defined() || grad_in.synthesized.defined();
   if (!want_images && !grad_in.weight.defined()) return;
-  const double total = detail::mask_sum(in.valid, ws.row_sums);
+  const TensorView<const T, 4> E = detail::reconstruction_support(in.valid, ws, opt);
+  const double total = detail::support_sum(in.valid, E, ws.row_sums);
   if (!(total > 0)) {
     detail::fill_zero(grad_in.target);
     detail::fill_zero(grad_in.synthesized);
@@ -344,7 +406,8 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
     return;
   }
   const T scale = static_cast<T>(double(grad_loss) / total);
-  // dL_r/dpe = V / sum(M), then through the photometric map (which leaves the SSIM map in S) ...
+  const auto counts = [&E](Index b, Index y, Index x) { return !E.defined() || E(b, 0, y, x) != T(0); };
+  // dL_r/dpe = E V / sum(E M), then through the photometric map (which leaves the SSIM map in S) ...
   const TensorView<T, 4> S = detail::workspace_view(ws.ssim_map, B, C, H, W);
   if (want_images) {
     const TensorView<T, 4> gpe = detail::workspace_view(ws.pixel, B, 1, H, W);
@@ -353,7 +416,7 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
       const Index b = r / H, y = r % H;
       for (Index x = 0; x < W; ++x) {
         const T w = in.weight(b, 0, y, x);
-        gpe(b, 0, y, x) = w != T(0) ? scale * w : T(0);
+        gpe(b, 0, y, x) = w != T(0) && counts(b, y, x) ? scale * w : T(0);
       }
     }
     detail::photometric_backward_impl<T>(in.target, in.synthesized, gpe, grad_in.target, grad_in.synthesized, ws,
@@ -361,7 +424,7 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
   } else {
     ssim<T>(in.target, in.synthesized, S, ws.ssim);
   }
-  // ... and dL_r/dV = pe / sum(M).
+  // ... and dL_r/dV = E pe / sum(E M).
   if (!grad_in.weight.defined()) return;
   const T gamma = static_cast<T>(opt.ssim_gamma);
   detail::reserve_rows(ws, W);
@@ -370,7 +433,7 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
     const Index b = r / H, y = r % H;
     T* pe = detail::thread_row(ws, W);
     detail::photometric_row(in.target, in.synthesized, S, b, y, opt.photometric, gamma, pe);
-    for (Index x = 0; x < W; ++x) grad_in.weight(b, 0, y, x) = scale * pe[x];
+    for (Index x = 0; x < W; ++x) grad_in.weight(b, 0, y, x) = counts(b, y, x) ? scale * pe[x] : T(0);
   }
 }
 

@@ -42,6 +42,16 @@ enum class PhotometricForm {
   reference,  ///< 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
 };
 
+/// Which pixels of the valid mask M^ (eq. 16) L_r (eq. 21) counts (losses.hpp).
+/// The SSIM term at x reads the synthesized image on the 3x3 window around x, and a warp writes 0
+/// where its sample falls out of view, so at a valid pixel next to an invalid one the SSIM compares
+/// the target with those zeros. The paper does not say what happens there.
+enum class ReconstructionSupport {
+  window,  ///< default: x counts when M^ > 0 on its whole SSIM window (clipped to the image, whose
+           ///< border SSIM reflects); the same as `pixel` when pe has no SSIM term (gamma = 0)
+  pixel,   ///< reference: x counts when M^(x) > 0, whatever its SSIM window read
+};
+
 /// Smoothness term L_s (eq. 23).
 enum class SmoothnessForm {
   paper,      ///< sum of squared edge-aware depth gradients
@@ -80,6 +90,7 @@ struct Options {
   // Losses (eq. 21-25)
   PhotometricForm photometric = PhotometricForm::paper;
   double ssim_gamma = 0.8;  ///< gamma of eq. 21 (paper form only)
+  ReconstructionSupport reconstruction_support = ReconstructionSupport::window;  ///< L_r's pixels
   SmoothnessForm smoothness = SmoothnessForm::paper;
   bool height_detach_mean_depth = true;  ///< L_h: 1/mean(D) treated as a constant (both do)
   PixelHeight pixel_height = PixelHeight::rows_spanned;  ///< L_h: h_k of an instance mask
@@ -98,6 +109,7 @@ struct Options {
     o.mask_rounding = MaskRounding::round;
     o.object_motion = ObjectMotion::translation_only;
     o.photometric = PhotometricForm::reference;
+    o.reconstruction_support = ReconstructionSupport::pixel;
     o.smoothness = SmoothnessForm::reference;
     o.pixel_height = PixelHeight::max_minus_min;
     // The released code's weights: photometric 2, geometric 1, smoothness 0.1, object height 0.02;

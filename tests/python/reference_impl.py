@@ -312,7 +312,13 @@ def masked_mean(value, weight, norm):
 
 
 def reconstruction_loss(target, synthesized, weight, valid, opt):
-    """L_r = sum(V pe) / sum(M), eq. 21 (0 for an empty mask)."""
+    """L_r = sum(E V pe) / sum(E M), eq. 21 (0 for an empty mask). E = 1, except with the window
+    support and an SSIM term in pe: E(x) = 1 when M > 0 on the 3x3 window of x inside the image."""
+    uses_ssim = opt["photometric"] == "reference" or opt["ssim_gamma"] > 0
+    if opt["reconstruction_support"] == "window" and uses_ssim:
+        # max_pool2d pads with -inf, so pixels outside the image never count as invalid
+        E = 1 - F.max_pool2d((valid <= 0).to(valid.dtype), 3, 1, 1)
+        weight, valid = weight * E, valid * E
     return masked_mean(photometric_error(target, synthesized, opt), weight, valid)
 
 

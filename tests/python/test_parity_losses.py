@@ -60,19 +60,20 @@ def test_photometric_error(dtype, preset):
 
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("preset", PRESETS)
-@pytest.mark.parametrize("gamma", [None, 0.5])
-def test_reconstruction_loss(dtype, preset, gamma):
-    opt = options(preset, ssim_gamma=gamma)
+@pytest.mark.parametrize("gamma", [None, 0.5, 0.0])
+@pytest.mark.parametrize("support", [None, "pixel", "window"])
+def test_reconstruction_loss(dtype, preset, gamma, support):
+    opt = options(preset, ssim_gamma=gamma, reconstruction_support=support)
     t, s = images(3, dtype)
     w, m = masks_and_weights(3, dtype)
     loss, det = insta_dm.reconstruction_loss(np_(t), np_(s), np_(w), np_(m), preset=preset, ssim_gamma=gamma,
-                                             details=True)
+                                             reconstruction_support=support, details=True)
     leaves = [hi(a).requires_grad_() for a in (t, s, w)]
     ref = R.reconstruction_loss(leaves[0], leaves[1], leaves[2], hi(m), opt)
     assert_close(torch.tensor(loss, dtype=dtype), ref, dtype, "L_r")
     assert_close(det["photometric_map"], R.photometric_error(hi(t), hi(s), opt), dtype, "photometric map")
     gt, gs, gw = insta_dm.reconstruction_loss_backward(np_(t), np_(s), np_(w), np_(m), 0.7, preset=preset,
-                                                       ssim_gamma=gamma)
+                                                       ssim_gamma=gamma, reconstruction_support=support)
     rt, rs, rw = torch.autograd.grad(0.7 * ref, leaves)
     assert_close(gt, rt, dtype, "grad target")
     assert_close(gs, rs, dtype, "grad synthesized")
