@@ -33,7 +33,7 @@ struct Cli {
   std::string size;
   std::string preset = "paper";
   std::string variant = "full";
-  std::string smoothness, photometric;
+  std::string smoothness, photometric, reconstruction_support;
   std::vector<double> weights;
   int upsample = 0;
   double ssim_gamma = -1;
@@ -89,6 +89,9 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--ssim-gamma", c.ssim_gamma, "gamma of L_r's paper form: (1 - gamma) L1 + gamma (1 - SSIM) [0.8]");
   app->add_option("--smoothness", c.smoothness, "L_s form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
   app->add_option("--photometric", c.photometric, "L_r form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
+  app->add_option("--reconstruction-support", c.reconstruction_support,
+                  "pixels L_r counts: window (whole SSIM window valid; paper preset) or pixel (reference)")
+      ->check(CLI::IsMember({"window", "pixel"}));
   app->add_option("--disparity", t.disparity, "DepthNet output: sigmoid or softplus")
       ->check(CLI::IsMember({"sigmoid", "softplus"}))
       ->capture_default_str();
@@ -126,6 +129,9 @@ void finish_train_config(Cli& c) {
     t.options.smoothness = c.smoothness == "reference" ? SmoothnessForm::reference : SmoothnessForm::paper;
   if (!c.photometric.empty())
     t.options.photometric = c.photometric == "reference" ? PhotometricForm::reference : PhotometricForm::paper;
+  if (!c.reconstruction_support.empty())
+    t.options.reconstruction_support =
+        c.reconstruction_support == "pixel" ? ReconstructionSupport::pixel : ReconstructionSupport::window;
   if (c.upsample != 0) t.options.upsample = c.upsample;
   if (c.ssim_gamma >= 0) t.options.ssim_gamma = c.ssim_gamma;
   if (!c.weights.empty()) t.options.weights = LossWeights{c.weights[0], c.weights[1], c.weights[2], c.weights[3], c.weights[4]};
@@ -162,7 +168,12 @@ int main(int argc, char** argv) {
   add_data_options(gen_cmd, c, true);
   gen_cmd->add_option("--threads", c.train.threads, "threads of the renderer (0: all cores)");
 
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    // --help and --version exit 0; any malformed command line is bad input: status 2, as below.
+    return app.exit(e) == 0 ? 0 : 2;
+  }
   try {
     if (train_cmd->parsed()) {
       finish_train_config(c);

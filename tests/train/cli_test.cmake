@@ -62,6 +62,15 @@ if(NOT last_err MATCHES "--supervised-depth and --oracle-depth")
   message(FATAL_ERROR "no clear message for --supervised-depth with --oracle-depth:\n${last_err}")
 endif()
 
+# Single conventions: the reference's L_r support trains; a value that is not one is refused.
+run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --no-eval --no-pictures
+    --out ${WORK}/pixel)
+expect_file(${WORK}/pixel/log.csv)
+run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
+if(NOT last_err MATCHES "reconstruction-support")
+  message(FATAL_ERROR "no clear message for a bad --reconstruction-support:\n${last_err}")
+endif()
+
 # The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
 foreach(f ablation.json ablation.txt baseline/eval.json full/eval.json full/log.csv)
