@@ -77,6 +77,7 @@ struct TrainConfig {
   std::int64_t epoch_size = 0;        ///< steps per epoch; 0: one pass over the training samples
   double height_prior_init = 0.02;    ///< p_h of L_h (learnable)
   double height_prior_lr_scale = 0.1;
+  double pose_lr_scale = 1.0;         ///< lr of Ego- and Obj-PoseNet = lr x this (1: the paper's one lr)
   std::string disparity = "sigmoid";  ///< DepthNet output: "sigmoid" (10 s + 0.01) or "softplus"
   std::uint64_t seed = 0;
   int threads = 0;                    ///< 0: all cores
@@ -89,6 +90,9 @@ struct TrainConfig {
   double time_limit_s = 0;            ///< stop (with a checkpoint) after this many seconds; 0: none
   bool oracle_depth = false;          ///< diagnostics: the ground-truth depth replaces DepthNet's
                                       ///< (only the pose networks learn): checks the geometry
+  double oracle_depth_scale = 0.01;   ///< the oracle depth is the ground truth (m) x this: 0.01 puts a
+                                      ///< 1 m/frame motion at translation 0.01, an output of 1 before
+                                      ///< the pose networks' 0.01 scaling (DepthNet's range is 0.1-100)
   bool supervised_depth = false;      ///< diagnostics: DepthNet learns the ground-truth depth (scale-
                                       ///< invariant log loss), no self-supervision: checks network and data
   bool overfit_batch = false;         ///< debugging: every step uses the first batch (the loss must fall)

@@ -80,6 +80,8 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--steps", t.steps, "total optimiser steps")->capture_default_str();
   app->add_option("--batch-size", t.batch_size, "samples (three-frame snippets) per step")->capture_default_str();
   app->add_option("--lr", t.lr, "Adam learning rate")->capture_default_str();
+  app->add_option("--pose-lr-scale", t.pose_lr_scale, "learning rate of the two PoseNets = lr x this")
+      ->capture_default_str();
   app->add_option("--lr-decay-epochs", t.lr_decay_epochs, "halve the lr every N epochs (0: never)")->capture_default_str();
   app->add_option("--epoch-size", t.epoch_size, "steps per epoch (0: one pass over the samples)")->capture_default_str();
   app->add_option("--weights", c.weights, "loss weights r,g,s,t,h (default: the preset's; paper 1,0.5,0.05,0.1,0.001)")
@@ -106,6 +108,9 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_flag("--overfit-batch", t.overfit_batch, "debugging: train on the first batch only (the loss must fall)");
   app->add_flag("--oracle-depth", t.oracle_depth,
                 "diagnostics: ground-truth depth instead of DepthNet's (only the pose networks learn)");
+  app->add_option("--oracle-depth-scale", t.oracle_depth_scale,
+                  "the oracle depth is the ground truth (m) x this (0.01: 1 m/frame is a translation of 0.01)")
+      ->capture_default_str();
   app->add_flag("--supervised-depth", t.supervised_depth,
                 "diagnostics: DepthNet learns the ground-truth depth (scale-invariant log loss; no pose networks)");
   app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");

@@ -230,7 +230,9 @@ StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
 /// The directions (source frame, target frame): frames 0 = t-1, 1 = t, 2 = t+1.
 constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
 
-StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const VariantFlags& flags, bool pictures) {
+// oracle_scale multiplies the ground-truth depth when the batch carries it (--oracle-depth).
+StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const VariantFlags& flags, bool pictures,
+                    double oracle_scale) {
   const Options& opt = ops.options;
   const auto& I = bt.image;
   const auto& M = bt.masks;
@@ -240,7 +242,8 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
   StepResult r;
 
   // 1. Depth of the three frames in one batch (or the ground truth: --oracle-depth).
-  const Tensor D = bt.depth[0].defined() ? torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]})
+  const Tensor D = bt.depth[0].defined()
+                       ? oracle_scale * torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]})
                                          : model->depth->forward(torch::cat({I[0], I[1], I[2]}));
   std::array<Tensor, 3> depth = {D.narrow(0, 0, B), D.narrow(0, B, B), D.narrow(0, 2 * B, B)};
 
@@ -571,6 +574,10 @@ void validate(const TrainConfig& c) {
   if (c.steps < 0) bad("--steps must be >= 0, got " + std::to_string(c.steps));
   if (!(c.lr > 0) || !std::isfinite(c.lr)) bad("--lr must be positive, got " + std::to_string(c.lr));
   if (!(c.beta1 >= 0 && c.beta1 < 1) || !(c.beta2 >= 0 && c.beta2 < 1)) bad("Adam betas must be in [0, 1)");
+  if (!(c.pose_lr_scale > 0) || !std::isfinite(c.pose_lr_scale))
+    bad("--pose-lr-scale must be positive, got " + std::to_string(c.pose_lr_scale));
+  if (!(c.oracle_depth_scale > 0) || !std::isfinite(c.oracle_depth_scale))
+    bad("--oracle-depth-scale must be positive, got " + std::to_string(c.oracle_depth_scale));
   if (c.lr_decay_epochs < 0) bad("--lr-decay-epochs must be >= 0");
   if (c.epoch_size < 0) bad("--epoch-size must be >= 0");
   if (c.vis_every < 0 || c.checkpoint_every < 0) bad("--vis-every and --checkpoint-every must be >= 0");
@@ -653,15 +660,20 @@ TrainResult train_model(const TrainConfig& config) {
   torch::manual_seed(config.seed);
   Model model(config.disparity, config.height_prior_init);
   model->train();
-  std::vector<Tensor> net_params;
-  for (const auto& p : model->named_parameters())
-    if (p.key() != "height_prior") net_params.push_back(p.value());
+  // Three Adam groups: DepthNet, p_h (lr x height_prior_lr_scale), the two PoseNets (lr x pose_lr_scale).
+  std::vector<Tensor> depth_params, pose_params;
+  for (const auto& p : model->named_parameters()) {
+    if (p.key() == "height_prior") continue;
+    (p.key().rfind("depth_net.", 0) == 0 ? depth_params : pose_params).push_back(p.value());
+  }
+  const auto adam = [&](double scale) {
+    return std::make_unique<torch::optim::AdamOptions>(
+        torch::optim::AdamOptions(config.lr * scale).betas({config.beta1, config.beta2}));
+  };
   std::vector<torch::optim::OptimizerParamGroup> groups;
-  groups.emplace_back(net_params,
-                      std::make_unique<torch::optim::AdamOptions>(torch::optim::AdamOptions(config.lr).betas({config.beta1, config.beta2})));
-  groups.emplace_back(std::vector<Tensor>{model->height_prior},
-                      std::make_unique<torch::optim::AdamOptions>(
-                          torch::optim::AdamOptions(config.lr * config.height_prior_lr_scale).betas({config.beta1, config.beta2})));
+  groups.emplace_back(depth_params, adam(1.0));
+  groups.emplace_back(std::vector<Tensor>{model->height_prior}, adam(config.height_prior_lr_scale));
+  groups.emplace_back(pose_params, adam(config.pose_lr_scale));
   torch::optim::Adam optim(std::move(groups), torch::optim::AdamOptions(config.lr).betas({config.beta1, config.beta2}));
 
   TrainState st;
@@ -722,6 +734,7 @@ TrainResult train_model(const TrainConfig& config) {
     const double lr = config.lr * (config.lr_decay_epochs > 0 ? std::pow(0.5, double(epoch / config.lr_decay_epochs)) : 1.0);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[1].options()).lr(lr * config.height_prior_lr_scale);
+    static_cast<torch::optim::AdamOptions&>(optim.param_groups()[2].options()).lr(lr * config.pose_lr_scale);
 
     const bool pictures = config.write_pictures && !config.supervised_depth && config.vis_every > 0 &&
                           (st.step + 1) % config.vis_every == 0;
@@ -730,7 +743,8 @@ TrainResult train_model(const TrainConfig& config) {
     std::string failure;
     try {
       r = config.supervised_depth ? supervised_depth_step(model, bt)
-                                  : run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps);
+                                  : run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps,
+                                             config.oracle_depth_scale);
     } catch (const std::invalid_argument& e) {
       // The data and the configuration were checked before the first step: what the library
       // rejects now are non-finite numbers (poses, intrinsics after augmentation, ...).

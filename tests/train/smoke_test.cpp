@@ -171,4 +171,49 @@ TEST_CASE("every variant of Table 1 runs a step", "[smoke]") {
   bad = tiny_config("bad");
   bad.data.width = 8;
   CHECK_THROWS_AS(train_model(bad), std::invalid_argument);
+  for (double v : {0.0, -1.0, std::nan("")}) {
+    bad = tiny_config("bad");
+    bad.pose_lr_scale = v;
+    CHECK_THROWS_AS(train_model(bad), std::invalid_argument);
+    bad = tiny_config("bad");
+    bad.oracle_depth = true;
+    bad.oracle_depth_scale = v;
+    CHECK_THROWS_AS(train_model(bad), std::invalid_argument);
+  }
+}
+
+TEST_CASE("--pose-lr-scale changes only the PoseNets' learning rate", "[smoke]") {
+  // Same seed: the same first loss. The depth after one step depends on DepthNet's update only, so
+  // it is the same; the poses after one step depend on the PoseNets' update, which is 10x larger.
+  std::vector<StepLog> logs[2];
+  for (int i = 0; i < 2; ++i) {
+    TrainConfig c = tiny_config(i == 0 ? "pose_lr_1" : "pose_lr_10");
+    c.steps = 2;
+    c.evaluate_at_end = false;
+    c.write_pictures = false;
+    c.overfit_batch = true;
+    c.pose_lr_scale = i == 0 ? 1.0 : 10.0;
+    logs[i] = train_model(c).log;
+    REQUIRE(logs[i].size() == 2);
+  }
+  CHECK(logs[0][0].loss == logs[1][0].loss);
+  CHECK(logs[0][1].mean_depth == logs[1][1].mean_depth);
+  CHECK(logs[0][1].ego_translation != logs[1][1].ego_translation);
+}
+
+TEST_CASE("--oracle-depth replaces DepthNet by the ground truth times --oracle-depth-scale", "[smoke]") {
+  double depth[2] = {0, 0};
+  for (int i = 0; i < 2; ++i) {
+    TrainConfig c = tiny_config(i == 0 ? "oracle_1" : "oracle_001");
+    c.steps = 1;
+    c.evaluate_at_end = false;
+    c.write_pictures = false;
+    c.oracle_depth = true;
+    c.oracle_depth_scale = i == 0 ? 1.0 : 0.01;
+    const TrainResult r = train_model(c);
+    REQUIRE(r.log.size() == 1);
+    depth[i] = r.log[0].mean_depth;
+  }
+  CHECK(depth[0] > 1.0);  // metres: the synthetic scenes' ground truth
+  CHECK(depth[1] == Approx(0.01 * depth[0]).epsilon(1e-5));
 }
