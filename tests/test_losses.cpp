@@ -181,46 +181,45 @@ TEST_CASE("reconstruction loss counts only pixels whose SSIM window is valid (wi
   M(0, 0, 1, 3) = 0, M(0, 0, 3, 0) = 0;
   V(0, 0, 1, 3) = 0, V(0, 0, 3, 0) = 0;
   const int counted[7][2] = {{0, 0}, {0, 1}, {1, 0}, {1, 1}, {3, 2}, {3, 3}, {3, 4}};
-  LossWorkspace<double> ws;
+  // sum(V pe) over the seven pixels of image 0 and all of image 1, and over every pixel.
+  const auto window_sum = [&] {
+    double sum = 0;
+    for (const auto& yx : counted) sum += V(0, 0, yx[0], yx[1]) * pe(0, 0, yx[0], yx[1]);
+    for (Index i = 0; i < 20; ++i) sum += V.data()[20 + i] * pe.data()[20 + i];
+    return sum;
+  };
+  const auto all_sum = [&] {
+    double sum = 0;
+    for (Index i = 0; i < V.numel(); ++i) sum += V.data()[i] * pe.data()[i];
+    return sum;
+  };
+  LossWorkspace<double> lws;
+  const auto loss = [&](const Options& opt) {
+    return reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, lws, opt, pe.view());
+  };
   Options opt;
   REQUIRE(opt.reconstruction_support == ReconstructionSupport::window);  // the default (paper)
-  const double L = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
-  double num = 0;
-  for (const auto& yx : counted) num += V(0, 0, yx[0], yx[1]) * pe(0, 0, yx[0], yx[1]);
-  for (Index y = 0; y < 4; ++y)
-    for (Index x = 0; x < 5; ++x) num += V(1, 0, y, x) * pe(1, 0, y, x);
-  CHECK(L == Approx(num / (7 + 20)).epsilon(1e-13));
+  const double L = loss(opt);
+  CHECK(L == Approx(window_sum() / (7 + 20)).epsilon(1e-13));
   // The pixel support (reference) counts all 18 + 20 valid pixels.
-  double all = 0;
-  for (Index b = 0; b < 2; ++b)
-    for (Index y = 0; y < 4; ++y)
-      for (Index x = 0; x < 5; ++x) all += V(b, 0, y, x) * pe(b, 0, y, x);
   opt.reconstruction_support = ReconstructionSupport::pixel;
-  CHECK(reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt) ==
-        Approx(all / 38).epsilon(1e-13));
+  CHECK(loss(opt) == Approx(all_sum() / 38).epsilon(1e-13));
   // Without an SSIM term (gamma = 0) pe reads no neighbour, and the window support is the pixel one.
   opt.reconstruction_support = ReconstructionSupport::window;
   opt.ssim_gamma = 0;
-  const double L1 = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
-  all = 0;
-  for (Index b = 0; b < 2; ++b)
-    for (Index y = 0; y < 4; ++y)
-      for (Index x = 0; x < 5; ++x) all += V(b, 0, y, x) * pe(b, 0, y, x);
-  CHECK(L1 == Approx(all / 38).epsilon(1e-13));
+  const double L1 = loss(opt);
+  CHECK(L1 == Approx(all_sum() / 38).epsilon(1e-13));
   // The reference form always has an SSIM term.
   opt = Options::reference();
   opt.reconstruction_support = ReconstructionSupport::window;
-  const double Lref = reconstruction_loss<double>({I.cview(), Ih.cview(), V.cview(), M.cview()}, ws, opt, pe.view());
-  num = 0;
-  for (const auto& yx : counted) num += V(0, 0, yx[0], yx[1]) * pe(0, 0, yx[0], yx[1]);
-  for (Index y = 0; y < 4; ++y)
-    for (Index x = 0; x < 5; ++x) num += V(1, 0, y, x) * pe(1, 0, y, x);
-  CHECK(Lref == Approx(num / 27).epsilon(1e-13));
+  const double Lref = loss(opt);
+  CHECK(Lref == Approx(window_sum() / 27).epsilon(1e-13));
   // No pixel with a valid window: 0 and zero gradients.
   Tensor<double, 4> sparse({1, 1, 4, 5}, 1.0), Vs({1, 1, 4, 5}, 0.5);
   sparse(0, 0, 1, 1) = 0, sparse(0, 0, 1, 3) = 0, sparse(0, 0, 3, 1) = 0, sparse(0, 0, 3, 4) = 0;
   auto I1 = random_tensor<double, 4>({1, 3, 4, 5}, 204, 0.1, 0.9), Ih1 = random_tensor<double, 4>({1, 3, 4, 5}, 205, 0.1, 0.9);
   opt = Options{};
+  LossWorkspace<double> ws;
   CHECK(reconstruction_loss<double>({I1.cview(), Ih1.cview(), Vs.cview(), sparse.cview()}, ws, opt) == 0.0);
   Tensor<double, 4> gI({1, 3, 4, 5}, 9.0), gIh({1, 3, 4, 5}, 9.0), gV({1, 1, 4, 5}, 9.0);
   reconstruction_loss_backward<double>({I1.cview(), Ih1.cview(), Vs.cview(), sparse.cview()}, 1.0,

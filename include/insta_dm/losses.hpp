@@ -100,27 +100,10 @@ inline void sum_rows(const std::vector<double>& row_sums, Index first, Index cou
 }
 
 /// Sum of channel 0 of a (B, *, H, W) map over the batch (per row in double into row_sums, then the
-/// rows in order).
+/// rows in order), over the pixels where the (B, 1, H, W) 0/1 map E is non-zero when E is defined.
 template <class T>
-double mask_sum(const TensorView<const T, 4>& mask, std::vector<double>& row_sums) {
-  const Index B = mask.size(0), H = mask.size(2), W = mask.size(3);
-  row_sums.resize(static_cast<std::size_t>(B * H));
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    double s = 0;
-    for (Index x = 0; x < W; ++x) s += double(mask(b, 0, y, x));
-    row_sums[static_cast<std::size_t>(r)] = s;
-  }
-  double total = 0;
-  sum_rows(row_sums, 0, B * H, 1, &total);
-  return total;
-}
-
-/// sum(E M) over the batch, E a (B, 1, H, W) 0/1 map; mask_sum(M) when E is undefined.
-template <class T>
-double support_sum(const TensorView<const T, 4>& mask, const TensorView<const T, 4>& E, std::vector<double>& row_sums) {
-  if (!E.defined()) return mask_sum(mask, row_sums);
+double mask_sum(const TensorView<const T, 4>& mask, std::vector<double>& row_sums,
+                const TensorView<const T, 4>& E = {}) {
   const Index B = mask.size(0), H = mask.size(2), W = mask.size(3);
   row_sums.resize(static_cast<std::size_t>(B * H));
   INSTA_DM_OMP(parallel for schedule(static))
@@ -128,7 +111,7 @@ double support_sum(const TensorView<const T, 4>& mask, const TensorView<const T,
     const Index b = r / H, y = r % H;
     double s = 0;
     for (Index x = 0; x < W; ++x)
-      if (E(b, 0, y, x) != T(0)) s += double(mask(b, 0, y, x));
+      if (!E.defined() || E(b, 0, y, x) != T(0)) s += double(mask(b, 0, y, x));
     row_sums[static_cast<std::size_t>(r)] = s;
   }
   double total = 0;
@@ -398,7 +381,7 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
   const bool want_images = grad_in.target.defined() || grad_in.synthesized.defined();
   if (!want_images && !grad_in.weight.defined()) return;
   const TensorView<const T, 4> E = detail::reconstruction_support(in.valid, ws, opt);
-  const double total = detail::support_sum(in.valid, E, ws.row_sums);
+  const double total = detail::mask_sum(in.valid, ws.row_sums, E);
   if (!(total > 0)) {
     detail::fill_zero(grad_in.target);
     detail::fill_zero(grad_in.synthesized);
