@@ -100,6 +100,8 @@ const EnumEntry<ObjectMotion> kObjectMotion[] = {{"full", ObjectMotion::full},
                                                  {"translation_only", ObjectMotion::translation_only}};
 const EnumEntry<PhotometricForm> kPhotometric[] = {{"paper", PhotometricForm::paper},
                                                    {"reference", PhotometricForm::reference}};
+const EnumEntry<BackgroundValidity> kBackgroundValidity[] = {{"in_view", BackgroundValidity::in_view},
+                                                             {"mask", BackgroundValidity::mask}};
 const EnumEntry<ReconstructionSupport> kReconstructionSupport[] = {{"window", ReconstructionSupport::window},
                                                                    {"pixel", ReconstructionSupport::pixel}};
 const EnumEntry<SmoothnessForm> kSmoothness[] = {{"paper", SmoothnessForm::paper},
@@ -174,6 +176,8 @@ bool set_option(Options& opt, const std::string& key, py::handle v, const char* 
     opt.photometric = enum_from(kPhotometric, v, fn, k);
   } else if (key == "ssim_gamma") {
     opt.ssim_gamma = double_from(v, fn, k);
+  } else if (key == "background_validity") {
+    opt.background_validity = enum_from(kBackgroundValidity, v, fn, k);
   } else if (key == "reconstruction_support") {
     opt.reconstruction_support = enum_from(kReconstructionSupport, v, fn, k);
   } else if (key == "smoothness") {
@@ -222,6 +226,7 @@ py::dict options_dict(const Options& o) {
                   "object_motion"_a = enum_name(kObjectMotion, o.object_motion),
                   "photometric"_a = enum_name(kPhotometric, o.photometric), "ssim_gamma"_a = o.ssim_gamma,
                   "reconstruction_support"_a = enum_name(kReconstructionSupport, o.reconstruction_support),
+                  "background_validity"_a = enum_name(kBackgroundValidity, o.background_validity),
                   "smoothness"_a = enum_name(kSmoothness, o.smoothness),
                   "height_detach_mean_depth"_a = o.height_detach_mean_depth,
                   "pixel_height"_a = enum_name(kPixelHeight, o.pixel_height),

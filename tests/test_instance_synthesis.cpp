@@ -142,23 +142,34 @@ struct SynthOut {
 }  // namespace
 
 TEST_CASE("without instances the reconstruction is the masked inverse warp (eq. 12)", "[instance_synthesis]") {
+  // M^ = the background mask times the inverse warp's in-view mask (BackgroundValidity::in_view), or
+  // the background mask alone (BackgroundValidity::mask, eq. 16 as printed).
   SynthProblem p(61);
   for (auto& v : p.warped_masks.storage()) v = 0;
-  SynthOut o;
-  instance_reconstruction(p.inputs(), o.views());
-  Tensor<double, 4> warped({2, 3, 10, 14}), zsc({2, 1, 10, 14}), sampled({2, 1, 10, 14});
+  Tensor<double, 4> warped({2, 3, 10, 14}), in_view({2, 1, 10, 14}), zsc({2, 1, 10, 14}), sampled({2, 1, 10, 14});
   inverse_warp<double>({p.src_image.cview(), p.tgt_depth.cview(), p.ego.cview(), p.K.cview(), p.src_depth.cview()},
-                       {warped.view(), {}, zsc.view(), sampled.view()});
-  for (Index b = 0; b < 2; ++b)
-    for (Index y = 0; y < 10; ++y)
-      for (Index x = 0; x < 14; ++x) {
-        const double m = p.background(b, 0, y, x);
-        for (Index c = 0; c < 3; ++c) CHECK(o.rec(b, c, y, x) == Approx(m * warped(b, c, y, x)).margin(1e-14));
-        CHECK(o.valid(b, 0, y, x) == m);
-        const double dd = m * depth_inconsistency(sampled(b, 0, y, x), zsc(b, 0, y, x));
-        CHECK(o.incons(b, 0, y, x) == Approx(dd).margin(1e-14));
-        CHECK(o.weight(b, 0, y, x) == Approx((1 - dd) * m).margin(1e-14));
-      }
+                       {warped.view(), in_view.view(), zsc.view(), sampled.view()});
+  Index out_of_view = 0;
+  for (double v : in_view.storage()) out_of_view += v == 0.0;
+  REQUIRE(out_of_view > 0);  // the problem's ego-motion moves some samples out of view
+  for (BackgroundValidity validity : {BackgroundValidity::in_view, BackgroundValidity::mask}) {
+    INFO("background_validity " << (validity == BackgroundValidity::in_view ? "in_view" : "mask"));
+    Options opt;
+    opt.background_validity = validity;
+    SynthOut o;
+    instance_reconstruction(p.inputs(), o.views(), opt);
+    for (Index b = 0; b < 2; ++b)
+      for (Index y = 0; y < 10; ++y)
+        for (Index x = 0; x < 14; ++x) {
+          const double m = p.background(b, 0, y, x);
+          const double mv = validity == BackgroundValidity::in_view ? m * in_view(b, 0, y, x) : m;
+          for (Index c = 0; c < 3; ++c) CHECK(o.rec(b, c, y, x) == Approx(m * warped(b, c, y, x)).margin(1e-14));
+          CHECK(o.valid(b, 0, y, x) == mv);
+          const double dd = m * depth_inconsistency(sampled(b, 0, y, x), zsc(b, 0, y, x));
+          CHECK(o.incons(b, 0, y, x) == Approx(dd).margin(1e-14));
+          CHECK(o.weight(b, 0, y, x) == Approx((1 - dd) * mv).margin(1e-14));
+        }
+  }
 }
 
 TEST_CASE("static scene, identity motions: background + instances rebuild the frame (eq. 14, 16)",

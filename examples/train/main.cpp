@@ -33,7 +33,7 @@ struct Cli {
   std::string size;
   std::string preset = "paper";
   std::string variant = "full";
-  std::string smoothness, photometric, reconstruction_support;
+  std::string smoothness, photometric, reconstruction_support, background_validity;
   std::vector<double> weights;
   int upsample = 0;
   double ssim_gamma = -1;
@@ -94,6 +94,9 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--reconstruction-support", c.reconstruction_support,
                   "pixels L_r counts: window (whole SSIM window valid; paper preset) or pixel (reference)")
       ->check(CLI::IsMember({"window", "pixel"}));
+  app->add_option("--background-validity", c.background_validity,
+                  "M^'s background term: in_view (view-exiting pixels invalid; default) or mask (eq. 16 as printed)")
+      ->check(CLI::IsMember({"in_view", "mask"}));
   app->add_option("--disparity", t.disparity, "DepthNet output: sigmoid or softplus")
       ->check(CLI::IsMember({"sigmoid", "softplus"}))
       ->capture_default_str();
@@ -137,6 +140,9 @@ void finish_train_config(Cli& c) {
   if (!c.reconstruction_support.empty())
     t.options.reconstruction_support =
         c.reconstruction_support == "pixel" ? ReconstructionSupport::pixel : ReconstructionSupport::window;
+  if (!c.background_validity.empty())
+    t.options.background_validity =
+        c.background_validity == "mask" ? BackgroundValidity::mask : BackgroundValidity::in_view;
   if (c.upsample != 0) t.options.upsample = c.upsample;
   if (c.ssim_gamma >= 0) t.options.ssim_gamma = c.ssim_gamma;
   if (!c.weights.empty()) t.options.weights = LossWeights{c.weights[0], c.weights[1], c.weights[2], c.weights[3], c.weights[4]};

@@ -11,14 +11,15 @@
 //        instance k (eq. 13)   I^{fw->iw,k} = F_iw(M^{fw,k} (.) I^fw, D_t, P^k_{t->s})
 //        masks (eq. 15)        M^k = round(F_iw(M^{fw,k}, D_t, P^k_{t->s}))   (Options::mask_rounding)
 //        image (eq. 14)        I^ = I^iw,0 + sum_k I^{fw->iw,k}
-//        valid (eq. 16)        M^ = M^0 + sum_k M^k
+//        valid (eq. 16)        M^ = M^0 [p_s in view] + sum_k M^k   (Options::background_validity)
 //        inconsistency (17-19) Ddiff = M^0 dd(D^iw,0, D^sc,0) + sum_k M^k dd(D^{fw->iw,k}, D^sc,k)
 //                              dd(a, b) = |a - b| / (a + b), where D^iw,0 = D_s sampled with the
 //                              background motion, D^{fw->iw,k} = D^fw sampled with P^k, and D^sc the
 //                              computed depths of the two inverse warps (inverse_warp.hpp)
 //        weight (eq. 20)       V = (1 - Ddiff) (.) M^
 // dd is depth_inconsistency (depth_inconsistency.hpp). Out-of-view samples read 0 (zeros padding),
-// so they get dd = 1 and V = 0 on their own.
+// so they get dd = 1 and V = 0 on their own; by default they are also outside M^, so that they count
+// in neither L_g nor the normalisers (BackgroundValidity::mask keeps them in M^).
 // An instance k of image b contributes only where its warped mask M^{fw,k} can be read: pixels
 // whose p_s falls outside the mask's bounding box (plus one pixel) are skipped, so sampling work
 // is bounded by the instances' extents; reprojection (a few flops per pixel and instance) is not.
@@ -182,7 +183,8 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
   bg.r = reproject_pixel(f.ego[static_cast<std::size_t>(b)], T(x), T(y), d, min_depth);
   bg.s = bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
   bg.mask = in.background(b, 0, y, x);
-  e.valid = bg.mask;
+  const bool in_view = bg.r.u >= T(0) && bg.r.u <= T(W - 1) && bg.r.v >= T(0) && bg.r.v <= T(H - 1);
+  e.valid = opt.background_validity == BackgroundValidity::mask || in_view ? bg.mask : T(0);
   e.incons = T(0);
   if (bg.mask != T(0)) {
     const bool same = in.source_depth.stride(2) == in.source_image.stride(2) &&

@@ -42,6 +42,17 @@ enum class PhotometricForm {
   reference,  ///< 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
 };
 
+/// The background term of the valid mask M^ (eq. 16) in instance_reconstruction.
+/// The paper handles view-exiting pixels "with M^ and D^diff": a background sample out of view
+/// reads depth 0, so D^diff = 1 and V = 0 there. Printed literally, eq. 16 still counts such a
+/// pixel in M^, i.e. in the normalisers of L_r and L_g, and in L_g itself with D^diff = 1.
+enum class BackgroundValidity {
+  in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
+            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; the reference's valid
+            ///< mask (a non-zero warped image) also drops view-exiting pixels
+  mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
+};
+
 /// Which pixels of the valid mask M^ (eq. 16) L_r (eq. 21) counts (losses.hpp).
 /// The SSIM term at x reads the synthesized image on the 3x3 window around x, and a warp writes 0
 /// where its sample falls out of view, so at a valid pixel next to an invalid one the SSIM compares
@@ -86,6 +97,7 @@ struct Options {
   bool detach_forward_warp = false;  ///< reference: no gradient through the forward warp
   // Instance-wise synthesis (eq. 7-20)
   MaskRounding mask_rounding = MaskRounding::ceil;
+  BackgroundValidity background_validity = BackgroundValidity::in_view;  ///< M^0 of eq. 16
   ObjectMotion object_motion = ObjectMotion::full;
   // Losses (eq. 21-25)
   PhotometricForm photometric = PhotometricForm::paper;

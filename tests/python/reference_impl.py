@@ -259,6 +259,9 @@ def instance_reconstruction(source_image, source_depth, target_depth, background
     rec = M0 * bilinear_sample(source_image, u, v, pad)
     incons = M0 * dd(bilinear_sample(source_depth, u, v, pad), Z.unsqueeze(1))
     valid = M0.clone()
+    if opt["background_validity"] == "in_view":
+        in_view = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+        valid = torch.where(in_view.unsqueeze(1), valid, torch.zeros_like(valid))
     coords = [(u.detach(), v.detach())]
     masks = []
     for k in range(N):

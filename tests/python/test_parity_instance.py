@@ -61,11 +61,16 @@ def stable_pixels(coords, sampled_masks, dtype, rounding):
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("preset", PRESETS)
 @pytest.mark.parametrize("padding", ["zeros", "border"])
-def test_instance_reconstruction(dtype, preset, padding):
-    opt = options(preset, padding=padding)
+@pytest.mark.parametrize("validity", [None, "mask"])
+def test_instance_reconstruction(dtype, preset, padding, validity):
+    opt = options(preset, padding=padding, background_validity=validity)
     s = reconstruction_scene(40 + (preset == "reference") + 2 * (padding == "border"), dtype)
     args = [np_(s[k]) for k in ORDER]
-    rec, valid, incons, weight, prop = insta_dm.instance_reconstruction(*args, preset=preset, padding=padding)
+    rec, valid, incons, weight, prop = insta_dm.instance_reconstruction(*args, preset=preset, padding=padding,
+                                                                        background_validity=validity)
+    if validity == "mask":  # the scene has view-exiting background pixels: the two settings differ
+        in_view = insta_dm.instance_reconstruction(*args, preset=preset, padding=padding)[1]
+        assert np.any(in_view != valid)
     leaves = {k: hi(s[k]).requires_grad_() if k in DIFFERENTIABLE else hi(s[k]) for k in ORDER}
     r_rec, r_valid, r_incons, r_weight, r_prop, coords = R.instance_reconstruction(*(leaves[k] for k in ORDER), opt)
     with torch.no_grad():
@@ -86,7 +91,7 @@ def test_instance_reconstruction(dtype, preset, padding):
     g_inc = 0.1 * upstream(r_incons.shape, dtype, 8) * stable.to(dtype)
     g_w = 0.1 * upstream(r_weight.shape, dtype, 9) * stable.to(dtype)
     grads = insta_dm.instance_reconstruction_backward(*args, np_(g_rec), np_(g_inc), np_(g_w), preset=preset,
-                                                      padding=padding)
+                                                      padding=padding, background_validity=validity)
     refs = ref_grads([(r_rec, hi(g_rec)), (r_incons, hi(g_inc)), (r_weight, hi(g_w))],
                      [leaves[k] for k in DIFFERENTIABLE])
     for name, g, r in zip(DIFFERENTIABLE, grads, refs):

@@ -63,7 +63,8 @@ if(NOT last_err MATCHES "--supervised-depth and --oracle-depth")
 endif()
 
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
-run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3 --no-eval --no-pictures
+run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
+    --background-validity mask --no-eval --no-pictures
     --out ${WORK}/pixel)
 expect_file(${WORK}/pixel/log.csv)
 run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
