@@ -48,8 +48,8 @@ enum class PhotometricForm {
 /// pixel in M^, i.e. in the normalisers of L_r and L_g, and in L_g itself with D^diff = 1.
 enum class BackgroundValidity {
   in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
-            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; the reference's valid
-            ///< mask (a non-zero warped image) also drops view-exiting pixels
+            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets (DESIGN.md
+            ///< lists no difference of the released code here; not checked against its source)
   mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
 };
 

@@ -18,6 +18,13 @@ function(run expect_rc)
   set(last_err "${err}" PARENT_SCOPE)
 endfunction()
 
+# The last command's stderr must match `pattern`; `what` names the bad input in the failure.
+function(expect_message pattern what)
+  if(NOT last_err MATCHES "${pattern}")
+    message(FATAL_ERROR "no clear message for ${what}:\n${last_err}")
+  endif()
+endfunction()
+
 function(expect_file path)
   if(NOT EXISTS ${path})
     message(FATAL_ERROR "missing ${path}")
@@ -58,9 +65,7 @@ expect_file(${WORK}/infer/0000000_depth.npy)
 run(0 ${TRAIN} train ${common} --steps 2 --batch-size 2 --supervised-depth --out ${WORK}/sup)
 expect_file(${WORK}/sup/eval.json)
 run(2 ${TRAIN} train ${common} --steps 2 --supervised-depth --oracle-depth --out ${WORK}/sup2)
-if(NOT last_err MATCHES "--supervised-depth and --oracle-depth")
-  message(FATAL_ERROR "no clear message for --supervised-depth with --oracle-depth:\n${last_err}")
-endif()
+expect_message("--supervised-depth and --oracle-depth" "--supervised-depth with --oracle-depth")
 
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
@@ -68,9 +73,7 @@ run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support
     --out ${WORK}/pixel)
 expect_file(${WORK}/pixel/log.csv)
 run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
-if(NOT last_err MATCHES "reconstruction-support")
-  message(FATAL_ERROR "no clear message for a bad --reconstruction-support:\n${last_err}")
-endif()
+expect_message("reconstruction-support" "a bad --reconstruction-support")
 
 # The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
@@ -87,13 +90,9 @@ endif()
 
 # Bad input: exit status 2 and a message naming the problem.
 run(2 ${TRAIN} train ${data_opts} --size 10x10 --out ${WORK}/bad)
-if(NOT last_err MATCHES "size")
-  message(FATAL_ERROR "no clear message for a bad --size:\n${last_err}")
-endif()
+expect_message("size" "a bad --size")
 run(2 ${TRAIN} train --data ${WORK}/does-not-exist --out ${WORK}/bad)
-if(NOT last_err MATCHES "does-not-exist")
-  message(FATAL_ERROR "no clear message for a missing --data folder:\n${last_err}")
-endif()
+expect_message("does-not-exist" "a missing --data folder")
 run(2 ${TRAIN} train ${common} --variant nonsense --out ${WORK}/bad)
 run(2 ${TRAIN} infer --checkpoint ${WORK}/missing.pt ${dataset}/image/synth_0001/0000000.png)
 message(STATUS "insta_dm_train command line: all checks passed")

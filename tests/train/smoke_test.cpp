@@ -49,6 +49,15 @@ TrainConfig tiny_config(const std::string& run) {
   return c;
 }
 
+// A run of `steps` steps without evaluation and pictures, for tests of single options.
+TrainConfig short_config(const std::string& run, std::int64_t steps) {
+  TrainConfig c = tiny_config(run);
+  c.steps = steps;
+  c.evaluate_at_end = false;
+  c.write_pictures = false;
+  return c;
+}
+
 double mean(const std::vector<StepLog>& log, std::size_t first, std::size_t count) {
   double s = 0;
   for (std::size_t i = first; i < first + count; ++i) s += log[i].loss;
@@ -187,10 +196,7 @@ TEST_CASE("--pose-lr-scale changes only the PoseNets' learning rate", "[smoke]")
   // it is the same; the poses after one step depend on the PoseNets' update, which is 10x larger.
   std::vector<StepLog> logs[2];
   for (int i = 0; i < 2; ++i) {
-    TrainConfig c = tiny_config(i == 0 ? "pose_lr_1" : "pose_lr_10");
-    c.steps = 2;
-    c.evaluate_at_end = false;
-    c.write_pictures = false;
+    TrainConfig c = short_config(i == 0 ? "pose_lr_1" : "pose_lr_10", 2);
     c.overfit_batch = true;
     c.pose_lr_scale = i == 0 ? 1.0 : 10.0;
     logs[i] = train_model(c).log;
@@ -204,10 +210,7 @@ TEST_CASE("--pose-lr-scale changes only the PoseNets' learning rate", "[smoke]")
 TEST_CASE("--oracle-depth replaces DepthNet by the ground truth times --oracle-depth-scale", "[smoke]") {
   double depth[2] = {0, 0};
   for (int i = 0; i < 2; ++i) {
-    TrainConfig c = tiny_config(i == 0 ? "oracle_1" : "oracle_001");
-    c.steps = 1;
-    c.evaluate_at_end = false;
-    c.write_pictures = false;
+    TrainConfig c = short_config(i == 0 ? "oracle_1" : "oracle_001", 1);
     c.oracle_depth = true;
     c.oracle_depth_scale = i == 0 ? 1.0 : 0.01;
     const TrainResult r = train_model(c);
