@@ -78,6 +78,10 @@ struct TrainConfig {
   double height_prior_init = 0.02;    ///< p_h of L_h (learnable)
   double height_prior_lr_scale = 0.1;
   double pose_lr_scale = 1.0;         ///< lr of Ego- and Obj-PoseNet = lr x this (1: the paper's one lr)
+  std::string pose_order = "both";    ///< which frame pairs the PoseNets see: "both" orders (the
+                                      ///< paper: P_{a->b} and P_{b->a} each regressed), or "temporal":
+                                      ///< only the earlier frame first, the other order by pose_inverse
+                                      ///< (Monodepth2's practice)
   std::string disparity = "sigmoid";  ///< DepthNet output: "sigmoid" (10 s + 0.01) or "softplus"
   std::uint64_t seed = 0;
   int threads = 0;                    ///< 0: all cores
@@ -106,6 +110,9 @@ struct StepLog {
   double loss = 0, reconstruction = 0, geometric = 0, smoothness = 0, translation = 0, height = 0;
   double height_prior = 0;
   double ego_translation = 0;  ///< mean |t| of the predicted ego-motions (depth units)
+  double ego_forward = 0;      ///< mean forward ego translation per frame in temporal order (-t_z of
+                               ///< P_{t-1->t}, P_{t->t+1}; t_z of P_{t->t-1}, P_{t+1->t}): > 0 when the
+                               ///< PoseNet tells the direction of travel
   double obj_translation = 0;  ///< mean |t| of the predicted object motions of valid instances
   double mean_depth = 0;       ///< mean predicted depth of the target frames
   double valid_fraction = 0;   ///< mean of the valid mask M^ (eq. 16) over the four directions

@@ -2,6 +2,7 @@
 #include "ops.hpp"
 
 #include <insta_dm/masks.hpp>
+#include <insta_dm/se3.hpp>
 
 namespace insta_dm::train {
 
@@ -260,6 +261,35 @@ struct HeightLossFn : torch::autograd::Function<HeightLossFn> {
   }
 };
 
+// ------------------------------------------------------------------------------------------------
+
+/// The inverse motion of each row of (M, 6) poses (insta_dm::pose_inverse, in double).
+struct PoseInverseFn : torch::autograd::Function<PoseInverseFn> {
+  static variable_list forward(AutogradContext* ctx, Tensor pose) {
+    TORCH_CHECK(pose.dim() == 2 && pose.size(1) == 6, "pose_inverse: expected poses (M, 6), got ", pose.sizes());
+    const Tensor p = pose.to(torch::kFloat64).contiguous();
+    const int64_t M = p.size(0);
+    Tensor inv = torch::empty({M, 6}, torch::kFloat64), jac = torch::empty({M, 6, 6}, torch::kFloat64);
+    const double* in = p.data_ptr<double>();
+    double* out = inv.data_ptr<double>();
+    double* J = jac.data_ptr<double>();
+    for (int64_t m = 0; m < M; ++m) {
+      Eigen::Matrix<double, 6, 6> Jm;
+      const Vector6<double> xi = Eigen::Map<const Vector6<double>>(in + 6 * m);
+      Eigen::Map<Vector6<double>>(out + 6 * m) = insta_dm::pose_inverse<double>(xi, Jm);
+      Eigen::Map<Eigen::Matrix<double, 6, 6, Eigen::RowMajor>>(J + 36 * m) = Jm;
+    }
+    ctx->save_for_backward({jac});
+    return {inv.to(pose.scalar_type())};
+  }
+
+  static variable_list backward(AutogradContext* ctx, variable_list g) {
+    const Tensor jac = ctx->get_saved_variables()[0];  // (M, 6, 6): d inverse / d pose
+    const Tensor gi = g[0].to(torch::kFloat64).unsqueeze(1);  // (M, 1, 6)
+    return {torch::bmm(gi, jac).squeeze(1).to(g[0].scalar_type())};
+  }
+};
+
 }  // namespace
 
 // ------------------------------------------------------------------------------------------------
@@ -296,6 +326,8 @@ Tensor inverse_warp_image(OpState& state, const Tensor& image, const Tensor& dep
                                 state.options);
   return out;
 }
+
+Tensor pose_inverse(const Tensor& pose) { return PoseInverseFn::apply(pose)[0]; }
 
 Tensor reconstruction_loss(OpState& state, const Tensor& target, const Tensor& synthesized, const Tensor& weight,
                            const Tensor& valid) {

@@ -60,6 +60,9 @@ torch::Tensor background_mask(const torch::Tensor& masks_1, const torch::Tensor&
 torch::Tensor inverse_warp_image(OpState& state, const torch::Tensor& image, const torch::Tensor& depth,
                                  const torch::Tensor& pose_ts, const torch::Tensor& K);
 
+/// The inverse motion P_{b->a} of each row of P_{a->b} (M, 6) (insta_dm::pose_inverse), differentiable.
+torch::Tensor pose_inverse(const torch::Tensor& pose);
+
 /// L_r (eq. 21): scalar; gradients to the synthesized image and the weight.
 torch::Tensor reconstruction_loss(OpState& state, const torch::Tensor& target, const torch::Tensor& synthesized,
                                   const torch::Tensor& weight, const torch::Tensor& valid);

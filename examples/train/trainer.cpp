@@ -201,7 +201,7 @@ BatchTensors to_tensors(const Batch& b) {
 struct StepResult {
   Tensor loss;
   double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
-  double ego_t = 0, obj_t = 0, mean_depth = 0, valid_fraction = 0;
+  double ego_t = 0, ego_forward = 0, obj_t = 0, mean_depth = 0, valid_fraction = 0;
   int64_t obj_instances = 0;
   // For pictures (first sample of the batch).
   std::array<Tensor, 3> depth;
@@ -231,8 +231,9 @@ StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
 constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
 
 // oracle_scale multiplies the ground-truth depth when the batch carries it (--oracle-depth).
+// temporal_pose: TrainConfig::pose_order "temporal".
 StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const VariantFlags& flags, bool pictures,
-                    double oracle_scale) {
+                    double oracle_scale, bool temporal_pose) {
   const Options& opt = ops.options;
   const auto& I = bt.image;
   const auto& M = bt.masks;
@@ -251,22 +252,35 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
   std::array<Tensor, 3> norm = {normalize_image(I[0]), normalize_image(I[1]), normalize_image(I[2])};
   std::array<Tensor, 2> bg;  // pair p: (r = 0 or 2, t = 1)
   for (int p = 0; p < 2; ++p) bg[p] = inst ? background_mask(M[2 * p], M[1]) : torch::ones({B, 1, H, W});
-  std::vector<Tensor> ego_a, ego_b;
-  for (int p = 0; p < 2; ++p) {
-    const Tensor t = norm[1] * bg[p], rr = norm[2 * p] * bg[p];
-    ego_a.insert(ego_a.end(), {t, rr});
-    ego_b.insert(ego_b.end(), {rr, t});
-  }
-  const Tensor ego_all = model->ego->forward(torch::cat(ego_a), torch::cat(ego_b));
   Tensor P[3][3];
-  P[1][0] = ego_all.narrow(0, 0, B);
-  P[0][1] = ego_all.narrow(0, B, B);
-  P[1][2] = ego_all.narrow(0, 2 * B, B);
-  P[2][1] = ego_all.narrow(0, 3 * B, B);
+  Tensor ego_all;
+  if (temporal_pose) {
+    // Only the pairs in temporal order, (t-1, t) and (t, t+1); the other order is the inverse motion.
+    ego_all = model->ego->forward(torch::cat({norm[0] * bg[0], norm[1] * bg[1]}),
+                                  torch::cat({norm[1] * bg[0], norm[2] * bg[1]}));
+    P[0][1] = ego_all.narrow(0, 0, B);
+    P[1][2] = ego_all.narrow(0, B, B);
+    P[1][0] = pose_inverse(P[0][1]);
+    P[2][1] = pose_inverse(P[1][2]);
+  } else {
+    std::vector<Tensor> ego_a, ego_b;
+    for (int p = 0; p < 2; ++p) {
+      const Tensor t = norm[1] * bg[p], rr = norm[2 * p] * bg[p];
+      ego_a.insert(ego_a.end(), {t, rr});
+      ego_b.insert(ego_b.end(), {rr, t});
+    }
+    ego_all = model->ego->forward(torch::cat(ego_a), torch::cat(ego_b));
+    P[1][0] = ego_all.narrow(0, 0, B);
+    P[0][1] = ego_all.narrow(0, B, B);
+    P[1][2] = ego_all.narrow(0, 2 * B, B);
+    P[2][1] = ego_all.narrow(0, 3 * B, B);
+  }
 
   // 3. Stage A and the Obj-PoseNet inputs of the four directions.
   std::array<Tensor, 4> w_image, w_depth, w_masks, obj_valid, obj_pose;
-  std::vector<Tensor> obj_t, obj_s;
+  // Obj-PoseNet inputs (a, b) per direction: (M^k_t I_t, M^{fw,k} I^fw), or with temporal_pose and
+  // an intermediate frame earlier than the target (s < t), the swapped pair, whose motion is inverted.
+  std::vector<Tensor> obj_a, obj_b, obj_swapped;
   for (int d = 0; d < 4; ++d) {
     const int s = kDirections[d][0], t = kDirections[d][1];
     if (inst && flags.forward_objects) {
@@ -284,32 +298,36 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
     obj_valid[d] = (M[t].sum({2, 3}) > 0.5).logical_and(w_masks[d].sum({2, 3}) > 0.5);  // (B, N)
     const Tensor tgt = norm[t].unsqueeze(1) * M[t].unsqueeze(2);                          // (B, N, 3, H, W)
     const Tensor src = normalize_image(w_image[d]).unsqueeze(1) * w_masks[d].unsqueeze(2);
-    obj_t.push_back(tgt.index({obj_valid[d]}));
-    obj_s.push_back(src.index({obj_valid[d]}));
+    const bool swap = temporal_pose && s < t;
+    obj_a.push_back((swap ? src : tgt).index({obj_valid[d]}));
+    obj_b.push_back((swap ? tgt : src).index({obj_valid[d]}));
+    obj_swapped.push_back(torch::full({obj_a.back().size(0), 1}, swap, torch::kBool));
   }
 
   // 4. The instance-wise mini-batch re-arrangement: every valid instance of every direction in one
   //    Obj-PoseNet batch, then back to (B, N, 6) per direction.
   if (inst) {
-    const Tensor all_t = torch::cat(obj_t), all_s = torch::cat(obj_s);
-    r.obj_instances = all_t.size(0);
+    const Tensor all_a = torch::cat(obj_a), all_b = torch::cat(obj_b);
+    r.obj_instances = all_a.size(0);
     if (r.obj_instances > 0) {
-      Tensor pred = model->obj->forward(all_t, all_s);  // P^k_{t->fw}
+      Tensor net = model->obj->forward(all_a, all_b);
       // §3.3: each instance's gradient is normalised by its pixel count (and the number of
       // instances): weights 1 / pixels_i, scaled to mean 1 so that the step size does not change.
       {
         std::vector<Tensor> pixels;
         for (int d = 0; d < 4; ++d)
-          if (obj_t[static_cast<std::size_t>(d)].size(0) > 0)
+          if (obj_a[static_cast<std::size_t>(d)].size(0) > 0)
             pixels.push_back((M[kDirections[d][1]].sum({2, 3}) + w_masks[d].sum({2, 3})).index({obj_valid[d]}));
         const Tensor inv = 1.0 / torch::cat(pixels).clamp_min(1.0).detach();
         const Tensor scale = (inv / inv.mean()).unsqueeze(1);
-        pred.register_hook([scale](Tensor g) { return g * scale; });
+        net.register_hook([scale](Tensor g) { return g * scale; });
       }
+      const Tensor pred = temporal_pose ? torch::where(torch::cat(obj_swapped), pose_inverse(net), net)
+                                        : net;  // P^k_{t->fw}
       r.obj_t = pred.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
       int64_t at = 0;
       for (int d = 0; d < 4; ++d) {
-        const int64_t n = obj_t[static_cast<std::size_t>(d)].size(0);
+        const int64_t n = obj_a[static_cast<std::size_t>(d)].size(0);
         if (n > 0) obj_pose[d] = torch::zeros({B, N, 6}).index_put({obj_valid[d]}, pred.narrow(0, at, n));
         at += n;
       }
@@ -372,6 +390,10 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
       if (counts[f] > 0) L_h = L_h + terms[f] * (static_cast<double>(counts[f]) / static_cast<double>(total));
   }
   r.ego_t = ego_all.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
+  // The camera looks along +z: moving forward from a to b, P_{a->b} has t_z < 0.
+  r.ego_forward = ((P[1][0].select(1, 2) + P[2][1].select(1, 2) - P[0][1].select(1, 2) - P[1][2].select(1, 2)) / 4.0)
+                      .mean()
+                      .item<double>();
   r.mean_depth = depth[1].mean().item<double>();
   r.loss = w.reconstruction * L_r + w.geometric * L_g + w.smoothness * L_s + w.translation * L_t + w.height * L_h;
   r.rec = L_r.item<double>();
@@ -539,8 +561,8 @@ class Progress {
 };
 
 const char* kCsvHeader =
-    "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,obj_translation,mean_depth,"
-    "valid_fraction,obj_instances,seconds";
+    "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,ego_forward,obj_translation,"
+    "mean_depth,valid_fraction,obj_instances,seconds";
 
 void prepare_csv(const std::string& path, int64_t first_step) {
   // Keeps the rows of the steps before first_step (a resumed run continues the same file).
@@ -560,9 +582,9 @@ void prepare_csv(const std::string& path, int64_t first_step) {
 
 void append_csv(std::ofstream& f, const StepLog& s) {
   char buf[400];
-  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f\n",
+  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f\n",
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
-                s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation,
+                s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation, s.ego_forward,
                 s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds);
   f << buf;
   f.flush();
@@ -576,6 +598,8 @@ void validate(const TrainConfig& c) {
   if (!(c.beta1 >= 0 && c.beta1 < 1) || !(c.beta2 >= 0 && c.beta2 < 1)) bad("Adam betas must be in [0, 1)");
   if (!(c.pose_lr_scale > 0) || !std::isfinite(c.pose_lr_scale))
     bad("--pose-lr-scale must be positive, got " + std::to_string(c.pose_lr_scale));
+  if (c.pose_order != "both" && c.pose_order != "temporal")
+    bad("--pose-order must be 'both' or 'temporal', got '" + c.pose_order + "'");
   if (!(c.oracle_depth_scale > 0) || !std::isfinite(c.oracle_depth_scale))
     bad("--oracle-depth-scale must be positive, got " + std::to_string(c.oracle_depth_scale));
   if (c.lr_decay_epochs < 0) bad("--lr-decay-epochs must be >= 0");
@@ -744,7 +768,7 @@ TrainResult train_model(const TrainConfig& config) {
     try {
       r = config.supervised_depth ? supervised_depth_step(model, bt)
                                   : run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps,
-                                             config.oracle_depth_scale);
+                                             config.oracle_depth_scale, config.pose_order == "temporal");
     } catch (const std::invalid_argument& e) {
       // The data and the configuration were checked before the first step: what the library
       // rejects now are non-finite numbers (poses, intrinsics after augmentation, ...).
@@ -765,6 +789,7 @@ TrainResult train_model(const TrainConfig& config) {
     log.height = r.height;
     log.instances = r.obj_instances;
     log.ego_translation = r.ego_t;
+    log.ego_forward = r.ego_forward;
     log.obj_translation = r.obj_t;
     log.mean_depth = r.mean_depth;
     log.valid_fraction = r.valid_fraction;

@@ -69,11 +69,13 @@ expect_message("--supervised-depth and --oracle-depth" "--supervised-depth with 
 
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
-    --background-validity mask --no-eval --no-pictures
+    --background-validity mask --pose-order both --no-eval --no-pictures
     --out ${WORK}/pixel)
 expect_file(${WORK}/pixel/log.csv)
 run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
 expect_message("reconstruction-support" "a bad --reconstruction-support")
+run(2 ${TRAIN} train ${common} --pose-order sideways --out ${WORK}/bad)
+expect_message("pose-order" "a bad --pose-order")
 
 # The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)

@@ -572,3 +572,32 @@ TEST_CASE("TranslationLossFn's gradients are translation_prior_loss_backward's, 
   CHECK(torch::equal(x[3].grad(), g_dw));
   for (int i : {2, 4, 5}) CHECK_FALSE(x[static_cast<std::size_t>(i)].grad().defined());
 }
+
+TEST_CASE("pose_inverse: known answers, the library's inverse per row, gradient by central differences", "[ops]") {
+  // Known answers: a pure translation negates; a yaw a about z with t = (1, 0, 0) gives
+  // t' = -R^T t = (-cos a, sin a, 0) and euler (0, 0, -a).
+  const double a = 0.3;
+  const Tensor inv = pose_inverse(poses({{1.f, 2.f, 3.f, 0.f, 0.f, 0.f}, {1.f, 0.f, 0.f, 0.f, 0.f, float(a)}}));
+  const Tensor expected = poses({{-1.f, -2.f, -3.f, 0.f, 0.f, 0.f},
+                                 {float(-std::cos(a)), float(std::sin(a)), 0.f, 0.f, 0.f, float(-a)}});
+  CHECK(torch::allclose(inv, expected, 1e-6, 1e-6));
+  CHECK(inv.scalar_type() == torch::kFloat32);
+
+  // Every row composes with its inverse to the identity.
+  const Tensor p = poses({{0.4f, -0.3f, 0.9f, 0.05f, -0.12f, 0.2f}, {-0.02f, 0.01f, -0.9f, -0.3f, 0.25f, -0.1f},
+                          {0.f, 0.f, 0.f, 0.f, 0.f, 0.f}});
+  const Tensor q = pose_inverse(p);
+  for (int64_t m = 0; m < p.size(0); ++m) {
+    insta_dm::Vector6<double> xi, xi_inv;
+    for (int j = 0; j < 6; ++j) {
+      xi[j] = p[m][j].item<double>();
+      xi_inv[j] = q[m][j].item<double>();
+    }
+    CHECK(insta_dm::pose_compose<double>(xi_inv, xi).norm() < 1e-6);
+  }
+  CHECK_THROWS(pose_inverse(torch::zeros({2, 5})));
+
+  GradCheck c{"pose_inverse", {p}, [](const Inputs& x) { return std::vector<Tensor>{pose_inverse(x[0])}; }, {0}, {},
+              {{0, 0.3}}};
+  check_gradients(c, 91);
+}

@@ -220,3 +220,25 @@ TEST_CASE("--oracle-depth replaces DepthNet by the ground truth times --oracle-d
   CHECK(depth[0] > 1.0);  // metres: the synthetic scenes' ground truth
   CHECK(depth[1] == Approx(0.01 * depth[0]).epsilon(1e-5));
 }
+
+TEST_CASE("--pose-order temporal: with the true depth the Ego-PoseNet finds the direction of travel", "[smoke]") {
+  // The synthetic camera drives forward (about 1 m per frame). Seeing every pair in temporal order,
+  // the PoseNet's mean output alone carries that motion, and the mean forward translation becomes
+  // positive within a few steps. With both orders (the PoseNet regresses P_{a->b} and P_{b->a}) the
+  // two orders' gradients cancel until it learns to tell them apart: it stays near zero.
+  // Measured (steps 20-39, 64x32): temporal 5e-4, both 1e-5.
+  double forward[2] = {0, 0};
+  for (int i = 0; i < 2; ++i) {
+    TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 40);
+    c.oracle_depth = true;
+    c.pose_order = i == 0 ? "temporal" : "both";
+    const TrainResult r = train_model(c);
+    REQUIRE(r.log.size() == 40);
+    for (std::size_t k = 20; k < 40; ++k) forward[i] += r.log[k].ego_forward / 20.0;
+  }
+  CHECK(forward[0] > 2e-4);
+  CHECK(forward[0] > 10 * std::abs(forward[1]));
+  TrainConfig bad = tiny_config("bad");
+  bad.pose_order = "sideways";
+  CHECK_THROWS_WITH(train_model(bad), Catch::Contains("--pose-order") && Catch::Contains("sideways"));
+}
