@@ -78,10 +78,10 @@ struct TrainConfig {
   double height_prior_init = 0.02;    ///< p_h of L_h (learnable)
   double height_prior_lr_scale = 0.1;
   double pose_lr_scale = 1.0;         ///< lr of Ego- and Obj-PoseNet = lr x this (1: the paper's one lr)
-  std::string pose_order = "both";    ///< which frame pairs the PoseNets see: "both" orders (the
-                                      ///< paper: P_{a->b} and P_{b->a} each regressed), or "temporal":
-                                      ///< only the earlier frame first, the other order by pose_inverse
-                                      ///< (Monodepth2's practice)
+  std::string pose_order = "temporal";  ///< the frame pairs the PoseNets see: "temporal", the earlier
+                                        ///< frame first, the other order's motion by pose_inverse; or
+                                        ///< "both" orders, each regressed (the paper does not say which;
+                                        ///< with "both" the ego-motion is not learnt in a short run)
   std::string disparity = "sigmoid";  ///< DepthNet output: "sigmoid" (10 s + 0.01) or "softplus"
   std::uint64_t seed = 0;
   int threads = 0;                    ///< 0: all cores

@@ -247,6 +247,11 @@ Association associate_by_ids(const std::array<const Tensor<float, 3>*, 3>& masks
 // ------------------------------------------------------------------------------------------------
 // The synthetic dataset cache
 
+/// Part of the cache folder's name: bumped whenever the generator's output changes, so that a cache
+/// of an older generator is never read as the current dataset. 2: asphalt cells 2 m along the road
+/// (were 10 m).
+constexpr int kSyntheticVersion = 2;
+
 std::string synthetic_dataset_path(const DataConfig& c) {
   std::string cache = c.cache;
   if (cache.empty()) {
@@ -260,7 +265,7 @@ std::string synthetic_dataset_path(const DataConfig& c) {
       cache = ".cache/insta_dm";
   }
   char name[160];
-  std::snprintf(name, sizeof name, "synth-%lldx%lld-s%lld-f%lld-o%lld-seed%llu", static_cast<long long>(c.width),
+  std::snprintf(name, sizeof name, "synth%d-%lldx%lld-s%lld-f%lld-o%lld-seed%llu", kSyntheticVersion, static_cast<long long>(c.width),
                 static_cast<long long>(c.height), static_cast<long long>(c.synthetic_scenes),
                 static_cast<long long>(c.synthetic_frames), static_cast<long long>(c.synthetic_objects),
                 static_cast<unsigned long long>(c.synthetic_seed));

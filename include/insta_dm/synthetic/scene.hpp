@@ -334,7 +334,7 @@ inline Scene make_scene(const SceneConfig& config) {
   s.ground.seed = world_rng.next_u64();
   s.ground.base = detail::jitter_colour(world_rng, Vec3(0.34, 0.34, 0.36), 0.04);
   s.ground.accent = Vec3(0.86, 0.86, 0.8);
-  s.ground.scale = Vec3(1.5, 1.0, 10.0);
+  s.ground.scale = Vec3(1.5, 1.0, 2.0);  // see shade_ground
   s.ground.road_half_width = road;
   s.ground.lane_width = lane;
 

@@ -143,8 +143,12 @@ inline Vec3 tint(const Vec3& p, std::uint64_t seed, double amount) {
 
 inline Vec3 shade_ground(const Material& m, const Vec3& p) {
   // Seen at grazing angles, the ground compresses strongly in the image (along z most, and along x
-  // at the sides of the road), so its texture is smooth: asphalt noise stretched along the road,
-  // wide lane lines with a cosine profile, a soft kerb, a sidewalk of lighter, coarser noise.
+  // at the sides of the road), so its texture is smooth: coarse asphalt noise (the scene's cells are
+  // 1.5 m across and 2 m along the road), wide lane lines with a cosine profile, a soft kerb, a
+  // sidewalk of lighter, coarser noise. The noise must not be much longer along the road than
+  // across: under forward motion the ground's flow runs along the road, and a pattern that is
+  // constant in that direction (like the lane lines) shows no motion, so its depth is unobservable
+  // (with cells 10 m long the learnt road depth drifted to the far limit; examples/train/README.md).
   const Vec3 q(p.x() / m.scale.x(), p.y() / m.scale.y(), p.z() / m.scale.z());
   const double n = fbm(q, 3, m.seed);
   const double ax = std::abs(p.x());
