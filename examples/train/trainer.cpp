@@ -436,7 +436,7 @@ struct TrainState {
 std::string model_signature(const TrainConfig& c) {
   std::ostringstream os;
   os << "width=" << c.data.width << " height=" << c.data.height << " disparity=" << c.disparity
-     << " variant=" << name_of(c.variant) << " mni=" << c.data.max_instances;
+     << " variant=" << name_of(c.variant) << " mni=" << c.data.max_instances << " pose_order=" << c.pose_order;
   return os.str();
 }
 

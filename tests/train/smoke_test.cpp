@@ -144,6 +144,9 @@ TEST_CASE("--resume continues exactly: same losses as an uninterrupted run", "[s
   TrainConfig other = part;
   other.data.max_instances = 2;
   CHECK_THROWS_AS(train_model(other), std::invalid_argument);
+  other = part;
+  other.pose_order = "both";  // the same weights, another meaning of the second PoseNet call
+  CHECK_THROWS_WITH(train_model(other), Catch::Contains("pose_order=temporal") && Catch::Contains("pose_order=both"));
 }
 
 TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke]") {

@@ -11,7 +11,8 @@
 // Nothing is flat: every material has noise on top of its pattern, and hard edges are avoided
 // (soft transitions of a few centimetres to decimetres) so that images are band-limited enough for
 // bilinear resampling; patterns on surfaces seen at grazing angles (road, facades) are stretched
-// along the road axis z, where perspective compresses them most.
+// along the road axis z, where perspective compresses them most, but the road's only moderately
+// (shade_ground: a pattern constant along the road hides the forward motion).
 #pragma once
 
 #include <algorithm>
