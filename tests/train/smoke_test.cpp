@@ -234,7 +234,7 @@ TEST_CASE("--pose-order temporal: with the true depth the Ego-PoseNet finds the 
   // the PoseNet's mean output alone carries that motion, and the mean forward translation becomes
   // positive within a few steps. With both orders (the PoseNet regresses P_{a->b} and P_{b->a}) the
   // two orders' gradients cancel until it learns to tell them apart: it stays near zero.
-  // Measured (steps 20-39, 64x32): temporal 5e-4, both 1e-5.
+  // Measured (steps 20-39, 64x32, dataset v2): temporal 9.9e-4, both 1.2e-5.
   double forward[2] = {0, 0};
   for (int i = 0; i < 2; ++i) {
     TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 40);
