@@ -265,8 +265,8 @@ std::string synthetic_dataset_path(const DataConfig& c) {
       cache = ".cache/insta_dm";
   }
   char name[160];
-  std::snprintf(name, sizeof name, "synth%d-%lldx%lld-s%lld-f%lld-o%lld-seed%llu", kSyntheticVersion, static_cast<long long>(c.width),
-                static_cast<long long>(c.height), static_cast<long long>(c.synthetic_scenes),
+  std::snprintf(name, sizeof name, "synth%d-%lldx%lld-s%lld-f%lld-o%lld-seed%llu", kSyntheticVersion,
+                static_cast<long long>(c.width), static_cast<long long>(c.height), static_cast<long long>(c.synthetic_scenes),
                 static_cast<long long>(c.synthetic_frames), static_cast<long long>(c.synthetic_objects),
                 static_cast<unsigned long long>(c.synthetic_seed));
   std::string n = name;

@@ -81,8 +81,8 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--batch-size", t.batch_size, "samples (three-frame snippets) per step")->capture_default_str();
   app->add_option("--lr", t.lr, "Adam learning rate")->capture_default_str();
   app->add_option("--pose-order", t.pose_order,
-                  "frame pairs the PoseNets see: both orders (the paper) or temporal (earlier frame first, "
-                  "the reverse motion inverted)")
+                  "frame pairs the PoseNets see: temporal (earlier frame first, the reverse motion inverted) "
+                  "or both (each order regressed); the paper does not say which")
       ->check(CLI::IsMember({"both", "temporal"}))
       ->capture_default_str();
   app->add_option("--pose-lr-scale", t.pose_lr_scale, "learning rate of the two PoseNets = lr x this")
