@@ -87,6 +87,7 @@ struct TrainConfig {
   int threads = 0;                    ///< 0: all cores
   std::int64_t vis_every = 100;       ///< PNG every this many steps (0: only at the end)
   std::int64_t checkpoint_every = 100;
+  std::int64_t eval_every = 0;        ///< evaluate on the held-out frames every N steps into eval_log.csv (0: never)
   bool evaluate_at_end = true;
   bool resume = false;                ///< continue from out/checkpoint.pt
   bool progress = true;               ///< progress bar on stderr
@@ -127,6 +128,7 @@ struct TrainResult {
   bool evaluated = false;
   EvalResult eval;
   EvalResult eval_constant;       ///< the same frames scored for a constant depth (a floor to beat)
+  std::vector<std::pair<std::int64_t, EvalResult>> eval_history;  ///< (steps done, result) of --eval-every by this call
   double seconds = 0;
 };
 

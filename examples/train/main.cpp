@@ -109,6 +109,8 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--seed", t.seed, "seed of the weights, the sample order and the augmentation")->capture_default_str();
   app->add_option("--threads", t.threads, "threads (0: all cores)")->capture_default_str();
   app->add_option("--vis-every", t.vis_every, "write a picture every N steps (0: only the last)")->capture_default_str();
+  app->add_option("--eval-every", t.eval_every, "evaluate on the held-out frames every N steps into OUT/eval_log.csv (0: never)")
+      ->capture_default_str();
   app->add_option("--checkpoint-every", t.checkpoint_every, "write the checkpoint every N steps")->capture_default_str();
   app->add_option("--time-limit", t.time_limit_s, "stop after this many seconds (0: none)")->capture_default_str();
   app->add_flag("--resume", t.resume, "continue from OUT/checkpoint.pt (same next loss as without the break)");

@@ -564,19 +564,23 @@ const char* kCsvHeader =
     "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,ego_forward,obj_translation,"
     "mean_depth,valid_fraction,obj_instances,seconds";
 
-void prepare_csv(const std::string& path, int64_t first_step) {
-  // Keeps the rows of the steps before first_step (a resumed run continues the same file).
+const char* kEvalCsvHeader =
+    "step,abs_rel_all,abs_rel_background,abs_rel_object,sq_rel_all,rmse_all,rmse_log_all,a1_all,a1_background,"
+    "a1_object";
+
+void prepare_csv(const std::string& path, const char* header, int64_t keep_below) {
+  // Keeps the rows whose step is below keep_below (a resumed run continues the same file).
   std::vector<std::string> keep;
   std::ifstream in(path);
   std::string line;
-  if (in && std::getline(in, line) && line == kCsvHeader)
+  if (in && std::getline(in, line) && line == header)
     while (std::getline(in, line)) {
       const long long s = std::atoll(line.c_str());
-      if (s < first_step) keep.push_back(line);
+      if (s < keep_below) keep.push_back(line);
     }
   in.close();
   std::ofstream out(path, std::ios::trunc);
-  out << kCsvHeader << "\n";
+  out << header << "\n";
   for (const auto& l : keep) out << l << "\n";
 }
 
@@ -586,6 +590,15 @@ void append_csv(std::ofstream& f, const StepLog& s) {
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
                 s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation, s.ego_forward,
                 s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds);
+  f << buf;
+  f.flush();
+}
+
+void append_eval_csv(std::ofstream& f, int64_t steps_done, const EvalResult& e) {
+  char buf[300];
+  std::snprintf(buf, sizeof buf, "%lld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n",
+                static_cast<long long>(steps_done), e.all.abs_rel, e.background.abs_rel, e.object.abs_rel,
+                e.all.sq_rel, e.all.rmse, e.all.rmse_log, e.all.a1, e.background.a1, e.object.a1);
   f << buf;
   f.flush();
 }
@@ -605,6 +618,7 @@ void validate(const TrainConfig& c) {
   if (c.lr_decay_epochs < 0) bad("--lr-decay-epochs must be >= 0");
   if (c.epoch_size < 0) bad("--epoch-size must be >= 0");
   if (c.vis_every < 0 || c.checkpoint_every < 0) bad("--vis-every and --checkpoint-every must be >= 0");
+  if (c.eval_every < 0) bad("--eval-every must be >= 0, got " + std::to_string(c.eval_every));
   if (c.supervised_depth && c.oracle_depth) bad("--supervised-depth and --oracle-depth exclude each other");
   if (c.out.empty()) bad("--out must not be empty");
   const LossWeights& w = c.options.weights;
@@ -717,8 +731,22 @@ TrainResult train_model(const TrainConfig& config) {
   const int64_t B = config.batch_size;
   const int64_t epoch_size = config.epoch_size > 0 ? config.epoch_size : std::max<int64_t>(1, data.num_samples() / B);
   const std::string csv_path = join_path(config.out, "log.csv");
-  prepare_csv(csv_path, st.step);
+  prepare_csv(csv_path, kCsvHeader, st.step);
   std::ofstream csv(csv_path, std::ios::app);
+  // --eval-every: held-out metrics during training (row "step" = steps done; evaluation runs in
+  // eval mode without gradients and draws no random numbers, so it leaves the training unchanged).
+  std::vector<EvalFrame> eval_frames;
+  std::ofstream eval_csv;
+  if (config.eval_every > 0) {
+    eval_frames = data.eval_frames();
+    if (eval_frames.empty()) {
+      if (dc.verbose) std::fprintf(stderr, "== --eval-every: no held-out frames with ground-truth depth\n");
+    } else {
+      const std::string eval_path = join_path(config.out, "eval_log.csv");
+      prepare_csv(eval_path, kEvalCsvHeader, st.step + 1);
+      eval_csv.open(eval_path, std::ios::app);
+    }
+  }
   Progress progress(st.step, config.steps, config.progress);
   if (dc.verbose)
     std::fprintf(stderr, "== training '%s' %lldx%lld, batch %lld, steps %lld -> %lld (%lld per epoch), %d threads, log %s\n",
@@ -828,6 +856,10 @@ TrainResult train_model(const TrainConfig& config) {
       char name[64];
       std::snprintf(name, sizeof name, "step_%06lld.png", static_cast<long long>(st.step));
       write_step_picture(join_path(join_path(config.out, "pictures"), name), bt, r);
+    }
+    if (eval_csv.is_open() && st.step % config.eval_every == 0) {
+      result.eval_history.emplace_back(st.step, evaluate_model(model, eval_frames));
+      append_eval_csv(eval_csv, st.step, result.eval_history.back().second);
     }
     if (config.checkpoint_every > 0 && st.step % config.checkpoint_every == 0) write_checkpoint();
   }

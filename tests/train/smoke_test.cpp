@@ -4,6 +4,7 @@
 // of an uninterrupted run, and a NaN loss stops the run keeping the last good checkpoint.
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 #include <numeric>
 #include <string>
 #include <vector>
@@ -62,6 +63,24 @@ double mean(const std::vector<StepLog>& log, std::size_t first, std::size_t coun
   double s = 0;
   for (std::size_t i = first; i < first + count; ++i) s += log[i].loss;
   return s / double(count);
+}
+
+// The rows of a CSV file after its header, each split at the commas.
+std::vector<std::vector<std::string>> csv_rows(const std::string& path, std::string* header = nullptr) {
+  std::ifstream f(path);
+  std::string line;
+  std::getline(f, line);
+  if (header) *header = line;
+  std::vector<std::vector<std::string>> rows;
+  while (std::getline(f, line)) {
+    std::vector<std::string> cells(1);
+    for (const char ch : line) {
+      if (ch == ',') cells.emplace_back();
+      else cells.back() += ch;
+    }
+    rows.push_back(cells);
+  }
+  return rows;
 }
 
 }  // namespace
@@ -147,6 +166,80 @@ TEST_CASE("--resume continues exactly: same losses as an uninterrupted run", "[s
   other = part;
   other.pose_order = "both";  // the same weights, another meaning of the second PoseNet call
   CHECK_THROWS_WITH(train_model(other), Catch::Contains("pose_order=temporal") && Catch::Contains("pose_order=both"));
+}
+
+TEST_CASE("--eval-every: held-out metrics during training, the training unchanged, resumed without duplicates",
+          "[smoke]") {
+  TrainConfig plain = tiny_config("eval_every_none");
+  plain.write_pictures = false;
+  const TrainResult a = train_model(plain);
+  CHECK(a.eval_history.empty());
+  CHECK_FALSE(fs::exists(plain.out + "/eval_log.csv"));
+
+  TrainConfig c = tiny_config("eval_every");
+  c.write_pictures = false;
+  c.eval_every = 3;
+  const TrainResult b = train_model(c);
+  REQUIRE(b.log.size() == a.log.size());
+  for (std::size_t i = 0; i < a.log.size(); ++i) CHECK(b.log[i].loss == a.log[i].loss);  // bitwise
+  CHECK(b.eval.all.abs_rel == a.eval.all.abs_rel);
+  REQUIRE(b.eval_history.size() == 2);
+  CHECK(b.eval_history[0].first == 3);
+  CHECK(b.eval_history[1].first == 6);
+  // After the last step the model is the one evaluated at the end.
+  CHECK(b.eval_history[1].second.all.abs_rel == b.eval.all.abs_rel);
+  CHECK(b.eval_history[1].second.object.a1 == b.eval.object.a1);
+  CHECK(b.eval_history[0].second.all.abs_rel != b.eval_history[1].second.all.abs_rel);
+  std::string header;
+  const auto rows = csv_rows(c.out + "/eval_log.csv", &header);
+  CHECK(header.rfind("step,abs_rel_all,abs_rel_background,abs_rel_object,", 0) == 0);
+  REQUIRE(rows.size() == 2);
+  CHECK(rows[0][0] == "3");
+  CHECK(rows[1][0] == "6");
+  CHECK(std::stod(rows[1][1]) == Approx(b.eval.all.abs_rel).epsilon(1e-5));
+  CHECK(std::stod(rows[1][3]) == Approx(b.eval.object.abs_rel).epsilon(1e-5));
+
+  // A run that stops (NaN) after the row of step 3 was written but with the checkpoint of step 2
+  // on disk: resuming drops that row and writes it again, so rows 3 and 6 appear once each.
+  TrainConfig part = tiny_config("eval_every_part");
+  part.write_pictures = false;
+  part.eval_every = 3;
+  part.steps = 6;
+  part.checkpoint_every = 2;
+  part.inject_nan_at_step = 3;
+  const TrainResult stopped = train_model(part);
+  REQUIRE(stopped.stopped_on_nan);
+  REQUIRE(csv_rows(part.out + "/eval_log.csv").size() == 1);
+  part.inject_nan_at_step = -1;
+  part.steps = 6;
+  part.resume = true;
+  const TrainResult resumed = train_model(part);
+  REQUIRE(resumed.eval_history.size() == 2);
+  CHECK(resumed.eval_history[0].second.all.abs_rel == b.eval_history[0].second.all.abs_rel);
+  CHECK(resumed.eval_history[1].second.all.abs_rel == b.eval.all.abs_rel);
+  const auto rows2 = csv_rows(part.out + "/eval_log.csv");
+  REQUIRE(rows2.size() == 2);
+  CHECK(rows2[0][0] == "3");
+  CHECK(rows2[1][0] == "6");
+  CHECK(rows2[0][1] == rows[0][1]);
+  // Resumed from the checkpoint of step 3, an evaluated step: its row is kept, not written twice.
+  TrainConfig at3 = tiny_config("eval_every_at3");
+  at3.write_pictures = false;
+  at3.evaluate_at_end = false;
+  at3.eval_every = 3;
+  at3.steps = 3;
+  train_model(at3);
+  at3.steps = 6;
+  at3.resume = true;
+  train_model(at3);
+  const auto rows3 = csv_rows(at3.out + "/eval_log.csv");
+  REQUIRE(rows3.size() == 2);
+  CHECK(rows3[0] == rows[0]);
+  CHECK(rows3[1] == rows[1]);
+
+  TrainConfig bad = short_config("eval_every_bad", 1);
+  bad.eval_every = -1;
+  CHECK_THROWS_WITH(train_model(bad), Catch::Contains("--eval-every"));
 }
 
 TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke]") {
