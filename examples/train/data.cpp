@@ -604,10 +604,21 @@ std::vector<EvalFrame> Dataset::eval_frames() const {
     e.object = Tensor<float, 2>({H0, W0});
     if (!sc.segmentations.empty()) {
       const io::Segmentation seg = io::read_segmentation(sc.segmentations[static_cast<std::size_t>(t)]);
-      if (seg.masks.shape()[1] == H0 && seg.masks.shape()[2] == W0)
+      if (seg.masks.shape()[1] == H0 && seg.masks.shape()[2] == W0) {
+        // Channel k of the file (masks[k - 1]) is the object with id k in objects.txt.
+        std::vector<std::uint8_t> kind(static_cast<std::size_t>(seg.masks.shape()[0]), 0);
+        for (const io::ObjectRecord& o : sc.objects)
+          if (o.id >= 1 && o.id <= seg.masks.shape()[0])
+            kind[static_cast<std::size_t>(o.id - 1)] = static_cast<std::uint8_t>(object_motion_from_name(o.motion));
+        if (!sc.objects.empty()) e.motion.assign(static_cast<std::size_t>(H0 * W0), 0);
         for (Index k = 0; k < seg.masks.shape()[0]; ++k)
           for (Index p = 0; p < H0 * W0; ++p)
-            if (seg.masks.data()[k * H0 * W0 + p] > 0.5f) e.object.data()[p] = 1.0f;
+            if (seg.masks.data()[k * H0 * W0 + p] > 0.5f) {
+              e.object.data()[p] = 1.0f;
+              if (!e.motion.empty() && e.motion[static_cast<std::size_t>(p)] == 0)
+                e.motion[static_cast<std::size_t>(p)] = kind[static_cast<std::size_t>(k)];
+            }
+      }
     }
     out.push_back(std::move(e));
   }

@@ -108,6 +108,9 @@ struct EvalFrame {
   Tensor<float, 3> image;   ///< (3, H, W) at the network size
   Tensor<float, 2> depth;   ///< ground truth at its native size
   Tensor<float, 2> object;  ///< (same size) 1 on instance pixels
+  /// (same size, row-major) ObjectMotion (metrics.hpp) of each instance pixel, from the scene's
+  /// objects/SCENE/objects.txt (written with the synthetic data); empty when there is none.
+  std::vector<std::uint8_t> motion;
   std::string name;
 };
 

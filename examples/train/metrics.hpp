@@ -9,8 +9,10 @@
 //   RMSE = sqrt(mean (p - g)^2)      RMSE log = sqrt(mean (log p - log g)^2)
 //   delta_k = fraction with max(p / g, g / p) < 1.25^k, k = 1, 2, 3.
 // The subsets are all valid pixels, background pixels (no instance) and object pixels (any
-// instance), as in Table 1. Each metric is averaged over images (an image without pixels of a
-// subset does not count for that subset).
+// instance), as in Table 1, and, where the data says how each object moves (the synthetic
+// scenes' objects.txt), the object pixels split by motion: parked, moving, and moving with the
+// camera (the paper's "infinite depth" case: such objects look static in the image). Each metric is
+// averaged over images (an image without pixels of a subset does not count for that subset).
 #pragma once
 
 #include <algorithm>
@@ -30,8 +32,21 @@ struct DepthMetrics {
   std::int64_t pixels = 0;
 };
 
+/// How an object moves in the world (objects.txt of the synthetic data); per-pixel labels of add().
+enum class ObjectMotion : std::uint8_t { unknown = 0, parked = 1, moving = 2, with_camera = 3 };
+
+/// ObjectMotion of an objects.txt motion name ("parked", "moving", "with_camera"); unknown otherwise.
+inline ObjectMotion object_motion_from_name(const std::string& name) {
+  if (name == "parked") return ObjectMotion::parked;
+  if (name == "moving") return ObjectMotion::moving;
+  if (name == "with_camera") return ObjectMotion::with_camera;
+  return ObjectMotion::unknown;
+}
+
 struct EvalResult {
   DepthMetrics all, background, object;
+  /// The object pixels by ObjectMotion (images = 0 where the data does not say how objects move).
+  DepthMetrics parked, moving, with_camera;
   std::int64_t images = 0;
 };
 
@@ -103,13 +118,16 @@ class DepthEvaluator {
                                   ", " + std::to_string(max_depth));
   }
 
-  /// One image of n pixels: predicted depth, ground-truth depth, and an optional object mask
-  /// (non-zero = instance pixel; null: every pixel is background). Non-finite or non-positive
-  /// predictions at valid pixels are an error (std::invalid_argument). Returns the median scale.
-  double add(const float* pred, const float* gt, const float* object_mask, std::int64_t n) {
+  /// One image of n pixels: predicted depth, ground-truth depth, an optional object mask
+  /// (non-zero = instance pixel; null: every pixel is background) and optional per-pixel
+  /// ObjectMotion labels, read at object pixels (null: unknown). Non-finite or non-positive
+  /// predictions at valid pixels and labels above 3 are an error (std::invalid_argument).
+  /// Returns the median scale.
+  double add(const float* pred, const float* gt, const float* object_mask, std::int64_t n,
+             const std::uint8_t* motion = nullptr) {
     if (n <= 0) throw std::invalid_argument("DepthEvaluator::add: argument 'n' must be positive");
     std::vector<double> p, g;
-    std::vector<char> obj;
+    std::vector<std::uint8_t> obj;  // 0: background, 1 + ObjectMotion: object
     for (std::int64_t i = 0; i < n; ++i) {
       const double gi = gt[i];
       if (!(gi > min_ && gi < max_)) continue;
@@ -117,9 +135,14 @@ class DepthEvaluator {
       if (!std::isfinite(pi) || !(pi > 0))
         throw std::invalid_argument("DepthEvaluator::add: prediction must be finite and positive, got " +
                                     std::to_string(pi) + " at pixel " + std::to_string(i));
+      const bool is_object = object_mask != nullptr && object_mask[i] != 0.0f;
+      const std::uint8_t m = is_object && motion != nullptr ? motion[i] : 0;
+      if (m > static_cast<std::uint8_t>(ObjectMotion::with_camera))
+        throw std::invalid_argument("DepthEvaluator::add: argument 'motion' must hold labels 0..3 (ObjectMotion), got " +
+                                    std::to_string(int(m)) + " at pixel " + std::to_string(i));
       p.push_back(pi);
       g.push_back(gi);
-      obj.push_back(object_mask != nullptr && object_mask[i] != 0.0f);
+      obj.push_back(is_object ? static_cast<std::uint8_t>(1 + m) : 0);
     }
     images_ += 1;
     if (p.empty()) return 1.0;
@@ -127,21 +150,34 @@ class DepthEvaluator {
     const double scale = median(tg) / median(tp);
     for (double& v : p) v = std::clamp(v * scale, min_, max_);
     all_.add_image(p, g);
-    std::vector<double> pb, gb, po, go;
+    // Subsets: 0 background, 1 object, 2 + (ObjectMotion - 1) parked / moving / with the camera.
+    std::vector<double> sp[5], sg[5];
     for (std::size_t i = 0; i < p.size(); ++i) {
-      (obj[i] ? po : pb).push_back(p[i]);
-      (obj[i] ? go : gb).push_back(g[i]);
+      const int label = obj[i];
+      const int first = label == 0 ? 0 : 1;
+      sp[first].push_back(p[i]);
+      sg[first].push_back(g[i]);
+      if (label >= 2) {
+        sp[label].push_back(p[i]);
+        sg[label].push_back(g[i]);
+      }
     }
-    background_.add_image(pb, gb);
-    object_.add_image(po, go);
+    background_.add_image(sp[0], sg[0]);
+    object_.add_image(sp[1], sg[1]);
+    parked_.add_image(sp[2], sg[2]);
+    moving_.add_image(sp[3], sg[3]);
+    with_camera_.add_image(sp[4], sg[4]);
     return scale;
   }
 
-  EvalResult result() const { return {all_.mean(), background_.mean(), object_.mean(), images_}; }
+  EvalResult result() const {
+    return {all_.mean(), background_.mean(), object_.mean(), parked_.mean(), moving_.mean(), with_camera_.mean(),
+            images_};
+  }
 
  private:
   double min_, max_;
-  MetricSums all_, background_, object_;
+  MetricSums all_, background_, object_, parked_, moving_, with_camera_;
   std::int64_t images_ = 0;
 };
 
@@ -159,6 +195,9 @@ inline std::string format_metrics_table(const EvalResult& r) {
   row("all", r.all);
   row("background", r.background);
   row("object", r.object);
+  if (r.parked.images > 0) row(" parked", r.parked);
+  if (r.moving.images > 0) row(" moving", r.moving);
+  if (r.with_camera.images > 0) row(" w/ camera", r.with_camera);
   return os.str();
 }
 
@@ -174,7 +213,9 @@ inline std::string metrics_json(const DepthMetrics& m) {
 
 inline std::string eval_json(const EvalResult& r) {
   return "{\"all\": " + metrics_json(r.all) + ", \"background\": " + metrics_json(r.background) +
-         ", \"object\": " + metrics_json(r.object) + ", \"images\": " + std::to_string(r.images) + "}";
+         ", \"object\": " + metrics_json(r.object) + ", \"parked\": " + metrics_json(r.parked) +
+         ", \"moving\": " + metrics_json(r.moving) + ", \"with_camera\": " + metrics_json(r.with_camera) +
+         ", \"images\": " + std::to_string(r.images) + "}";
 }
 
 }  // namespace insta_dm::train

@@ -566,7 +566,7 @@ const char* kCsvHeader =
 
 const char* kEvalCsvHeader =
     "step,abs_rel_all,abs_rel_background,abs_rel_object,sq_rel_all,rmse_all,rmse_log_all,a1_all,a1_background,"
-    "a1_object";
+    "a1_object,abs_rel_parked,abs_rel_moving,abs_rel_with_camera";
 
 void prepare_csv(const std::string& path, const char* header, int64_t keep_below) {
   // Keeps the rows whose step is below keep_below (a resumed run continues the same file).
@@ -596,9 +596,16 @@ void append_csv(std::ofstream& f, const StepLog& s) {
 
 void append_eval_csv(std::ofstream& f, int64_t steps_done, const EvalResult& e) {
   char buf[300];
-  std::snprintf(buf, sizeof buf, "%lld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n",
+  // The motion subsets are empty (written as empty cells) where the data does not say how objects move.
+  const auto cell = [](const DepthMetrics& m) {
+    char c[32] = "";
+    if (m.images > 0) std::snprintf(c, sizeof c, "%.6g", m.abs_rel);
+    return std::string(c);
+  };
+  std::snprintf(buf, sizeof buf, "%lld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%s,%s,%s\n",
                 static_cast<long long>(steps_done), e.all.abs_rel, e.background.abs_rel, e.object.abs_rel,
-                e.all.sq_rel, e.all.rmse, e.all.rmse_log, e.all.a1, e.background.a1, e.object.a1);
+                e.all.sq_rel, e.all.rmse, e.all.rmse_log, e.all.a1, e.background.a1, e.object.a1,
+                cell(e.parked).c_str(), cell(e.moving).c_str(), cell(e.with_camera).c_str());
   f << buf;
   f.flush();
 }
@@ -657,10 +664,11 @@ EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames, Ev
           disp.narrow(0, static_cast<int64_t>(j), 1),
           torch::nn::functional::InterpolateFuncOptions().size(std::vector<int64_t>{H0, W0}).mode(torch::kBilinear).align_corners(false));
       const Tensor depth = (1.0 / d).contiguous();
-      ev.add(depth.data_ptr<float>(), fr.depth.data(), fr.object.data(), H0 * W0);
+      const std::uint8_t* motion = fr.motion.empty() ? nullptr : fr.motion.data();
+      ev.add(depth.data_ptr<float>(), fr.depth.data(), fr.object.data(), H0 * W0, motion);
       if (constant) {
         const std::vector<float> one(static_cast<std::size_t>(H0 * W0), 1.0f);
-        ev_constant.add(one.data(), fr.depth.data(), fr.object.data(), H0 * W0);
+        ev_constant.add(one.data(), fr.depth.data(), fr.object.data(), H0 * W0, motion);
       }
     }
   }
@@ -880,9 +888,13 @@ TrainResult train_model(const TrainConfig& config) {
         if (dc.verbose) {
           std::fprintf(stderr, "== evaluation on %lld held-out frames (median scaling, 80 m cap):\n%s",
                        static_cast<long long>(frames.size()), table.c_str());
-          std::fprintf(stderr, "   (a constant depth scores AbsRel %.4f all, %.4f background, %.4f object)\n",
-                       result.eval_constant.all.abs_rel, result.eval_constant.background.abs_rel,
-                       result.eval_constant.object.abs_rel);
+          const EvalResult& k = result.eval_constant;
+          std::fprintf(stderr, "   (a constant depth scores AbsRel %.4f all, %.4f background, %.4f object", k.all.abs_rel,
+                       k.background.abs_rel, k.object.abs_rel);
+          if (k.parked.images > 0 || k.moving.images > 0 || k.with_camera.images > 0)
+            std::fprintf(stderr, "; %.4f parked, %.4f moving, %.4f w/ camera", k.parked.abs_rel, k.moving.abs_rel,
+                         k.with_camera.abs_rel);
+          std::fprintf(stderr, ")\n");
         }
       }
     }
@@ -980,25 +992,32 @@ std::string format_ablation_table(const std::vector<AblationRow>& rows) {
                                      {0.146, 0.131, 0.362}, {0.143, 0.133, 0.285}, {0.124, 0.119, 0.178}};
   std::ostringstream os;
   char buf[256];
-  std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %-22s | %-22s | %8s %7s\n", "config", "inst", "geo", "objects",
-                "AbsRel all / bg / obj", "paper (KITTI)", "loss", "time");
+  std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %-22s | %-7s | %-22s | %8s %7s\n", "config", "inst", "geo",
+                "objects", "AbsRel all / bg / obj", "w/ cam", "paper (KITTI)", "loss", "time");
   os << buf;
+  // AbsRel of the objects that move with the camera (synthetic data only; "-" elsewhere).
+  const auto with_camera = [](const EvalResult& e) {
+    char c[16] = "-";
+    if (e.with_camera.images > 0) std::snprintf(c, sizeof c, "%6.4f", e.with_camera.abs_rel);
+    return std::string(c);
+  };
   for (const auto& r : rows) {
     const VariantFlags f = flags_of(r.variant);
     const int i = static_cast<int>(r.variant);
-    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %6.3f %6.3f %6.3f   | %8.4f %6.0fs\n",
+    std::snprintf(buf, sizeof buf,
+                  "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s | %6.3f %6.3f %6.3f   | %8.4f %6.0fs\n",
                   name_of(r.variant), f.instances ? "yes" : "-", f.geometric ? "yes" : "-",
                   f.instances ? (f.forward_objects ? "forward" : "inverse") : "-", r.eval.all.abs_rel,
-                  r.eval.background.abs_rel, r.eval.object.abs_rel, paper[i][0], paper[i][1], paper[i][2], r.final_loss,
-                  r.seconds);
+                  r.eval.background.abs_rel, r.eval.object.abs_rel, with_camera(r.eval).c_str(), paper[i][0],
+                  paper[i][1], paper[i][2], r.final_loss, r.seconds);
     os << buf;
   }
   if (!rows.empty()) {
     // The same held-out frames scored for a constant depth: what a network that learnt no
     // structure gets (median scaling makes every constant equivalent).
     const EvalResult& k = rows.front().eval_constant;
-    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   |\n", "(constant)", "", "", "",
-                  k.all.abs_rel, k.background.abs_rel, k.object.abs_rel);
+    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s |\n", "(constant)", "", "", "",
+                  k.all.abs_rel, k.background.abs_rel, k.object.abs_rel, with_camera(k).c_str());
     os << buf;
   }
   return os.str();

@@ -232,6 +232,47 @@ TEST_CASE("loader: held-out frames with depth and object masks", "[loader]") {
   }
 }
 
+TEST_CASE("loader: held-out frames label object pixels with objects.txt's motion, by channel id", "[loader]") {
+  const std::string root = write_dataset("eval_motion");
+  const io::KittiVisLayout layout(root);
+  // Object id = segmentation channel: 1 parked, 2 moving, 3 with the camera, 4 an unknown name.
+  const std::array<const char*, 4> names = {"parked", "moving", "with_camera", "hovering"};
+  const std::array<std::uint8_t, 5> label_of_channel = {0, 1, 2, 3, 0};
+  std::vector<io::ObjectRecord> records;
+  for (int id = 1; id <= 4; ++id) {
+    io::ObjectRecord o;
+    o.id = id;
+    o.object_class = "car";
+    o.motion = names[static_cast<std::size_t>(id - 1)];
+    o.size = Eigen::Vector3d(1.8, 1.5, 4.0);
+    o.poses.assign(static_cast<std::size_t>(kF), io::Matrix34d::Identity());
+    io::write_poses(layout.object_poses_path("seq_b", id), o.poses);
+    records.push_back(o);
+  }
+  io::write_object_records(layout.objects_info_path("seq_b"), records);
+  DataConfig c = config_for(root);
+  c.eval_frames = 0;
+  Dataset data(c);
+  const auto frames = data.eval_frames();
+  REQUIRE(frames.size() == static_cast<std::size_t>(kF));
+  std::array<int, 4> seen{};
+  for (Index t = 0; t < kF; ++t) {
+    const EvalFrame& e = frames[static_cast<std::size_t>(t)];
+    REQUIRE(e.motion.size() == static_cast<std::size_t>(kH * kW));
+    for (Index y = 0; y < kH; ++y)
+      for (Index x = 0; x < kW; ++x) {
+        const int k = box_at(t, x, y);
+        const std::uint8_t want = k < 0 ? 0 : label_of_channel[static_cast<std::size_t>(channel_of(k, t))];
+        CHECK(e.motion[static_cast<std::size_t>(y * kW + x)] == want);
+        if (k >= 0) seen[want] += 1;
+      }
+  }
+  for (int label = 0; label < 4; ++label) CHECK(seen[static_cast<std::size_t>(label)] > 0);
+  // Without objects.txt (the scenes of write_dataset elsewhere) the labels are absent.
+  Dataset plain(config_for(write_dataset("eval_no_motion")));
+  CHECK(plain.eval_frames().front().motion.empty());
+}
+
 TEST_CASE("loader: flow consistency marks occluded and out-of-view pixels", "[loader]") {
   Tensor<float, 3> f({2, 4, 6}), b({2, 4, 6});
   for (Index y = 0; y < 4; ++y)

@@ -81,6 +81,41 @@ TEST_CASE("metrics reject bad predictions and bad ranges", "[metrics]") {
   CHECK(ev.result().all.images == 0);
 }
 
+TEST_CASE("metrics: object pixels split by motion label; background and unknown objects in no split", "[metrics]") {
+  // scale: median(gt) / median(pred) = 4 / 4 = 1 (gt 2, 4, 4, 8, 8 sorted; pred 2, 4, 4, 4, 16).
+  const std::vector<float> gt = {2, 4, 4, 8, 8};
+  const std::vector<float> pred = {4, 4, 2, 4, 16};
+  const std::vector<float> obj = {1, 1, 1, 1, 0};
+  // pixel 0 parked (|4-2|/2 = 1), 1 unknown object (0), 2 with the camera (|2-4|/4 = 0.5),
+  // 3 with the camera (|4-8|/8 = 0.5), 4 background labelled 1 (ignored: not an object pixel).
+  const std::vector<std::uint8_t> motion = {1, 0, 3, 3, 1};
+  DepthEvaluator ev;
+  CHECK(ev.add(pred.data(), gt.data(), obj.data(), 5, motion.data()) == Approx(1.0));
+  const EvalResult r = ev.result();
+  CHECK(r.object.pixels == 4);
+  CHECK(r.object.abs_rel == Approx((1.0 + 0 + 0.5 + 0.5) / 4));
+  CHECK(r.parked.pixels == 1);
+  CHECK(r.parked.abs_rel == Approx(1.0));
+  CHECK(r.moving.images == 0);
+  CHECK(r.with_camera.pixels == 2);
+  CHECK(r.with_camera.abs_rel == Approx(0.5));
+  CHECK(r.with_camera.a1 == Approx(0.0));  // ratios 2 and 2
+  CHECK(r.background.pixels == 1);
+  // Without labels no split has images.
+  DepthEvaluator plain;
+  plain.add(pred.data(), gt.data(), obj.data(), 5);
+  CHECK(plain.result().parked.images == 0);
+  CHECK(plain.result().with_camera.images == 0);
+  CHECK(plain.result().object.abs_rel == Approx(r.object.abs_rel));
+  // Labels beyond ObjectMotion::with_camera are an error naming the argument.
+  const std::vector<std::uint8_t> bad = {4, 0, 0, 0, 0};
+  CHECK_THROWS_WITH(ev.add(pred.data(), gt.data(), obj.data(), 5, bad.data()), Catch::Contains("'motion'"));
+  CHECK(object_motion_from_name("with_camera") == ObjectMotion::with_camera);
+  CHECK(object_motion_from_name("parked") == ObjectMotion::parked);
+  CHECK(object_motion_from_name("moving") == ObjectMotion::moving);
+  CHECK(object_motion_from_name("car") == ObjectMotion::unknown);
+}
+
 TEST_CASE("metrics JSON and table name every subset", "[metrics]") {
   DepthEvaluator ev;
   const std::vector<float> gt = {2, 4}, p = {2, 4}, m = {1, 0};
@@ -90,7 +125,15 @@ TEST_CASE("metrics JSON and table name every subset", "[metrics]") {
   CHECK(j.find("\"background\"") != std::string::npos);
   CHECK(j.find("\"object\"") != std::string::npos);
   CHECK(j.find("\"abs_rel\": 0,") != std::string::npos);
+  CHECK(j.find("\"parked\"") != std::string::npos);
+  CHECK(j.find("\"moving\"") != std::string::npos);
+  CHECK(j.find("\"with_camera\"") != std::string::npos);
   const std::string t = format_metrics_table(ev.result());
   CHECK(t.find("AbsRel") != std::string::npos);
   CHECK(t.find("object") != std::string::npos);
+  CHECK(t.find("w/ camera") == std::string::npos);  // no motion labels: no such row
+  const std::vector<std::uint8_t> labels = {3, 0};
+  ev.add(p.data(), gt.data(), m.data(), 2, labels.data());
+  CHECK(format_metrics_table(ev.result()).find("w/ camera") != std::string::npos);
+  CHECK(format_metrics_table(ev.result()).find("parked") == std::string::npos);
 }
