@@ -5,7 +5,7 @@
 #   1. installs the Debian packages it needs (skipped when all are present), LibTorch included,
 #   2. configures build/ with -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON and builds build/examples/insta_dm_train,
 #   3. runs it: the synthetic dataset is generated on first use into ~/.cache/insta_dm (or --cache),
-#      then a short training run (default 300 steps at 208x64, a few minutes on 2 cores) writes
+#      then a training run (default 1200 steps at 208x64, about 14 minutes on 2 cores) writes
 #      out/train/: log.csv (every loss term per step), pictures/*.png, checkpoint.pt, eval.json.
 #
 #   scripts/train.sh                               # train with the defaults

@@ -70,7 +70,7 @@ struct TrainConfig {
   Options options = Options::paper();
   Variant variant = Variant::full;
   std::int64_t batch_size = 4;
-  std::int64_t steps = 300;           ///< total optimiser steps of the run (a resumed run continues to it)
+  std::int64_t steps = 1200;          ///< total optimiser steps of the run (a resumed run continues to it)
   double lr = 1e-4;
   double beta1 = 0.9, beta2 = 0.999;
   std::int64_t lr_decay_epochs = 50;  ///< lr halves every this many epochs (0: never)
