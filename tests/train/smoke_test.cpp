@@ -322,23 +322,35 @@ TEST_CASE("--oracle-depth replaces DepthNet by the ground truth times --oracle-d
   CHECK(depth[1] == Approx(0.01 * depth[0]).epsilon(1e-5));
 }
 
-TEST_CASE("--pose-order temporal: with the true depth the Ego-PoseNet finds the direction of travel", "[smoke]") {
+TEST_CASE("--pose-order temporal: with the true depth the PoseNets find the direction of travel and the objects' motion",
+          "[smoke]") {
   // The synthetic camera drives forward (about 1 m per frame). Seeing every pair in temporal order,
   // the PoseNet's mean output alone carries that motion, and the mean forward translation becomes
   // positive within a few steps. With both orders (the PoseNet regresses P_{a->b} and P_{b->a}) the
   // two orders' gradients cancel until it learns to tell them apart: it stays near zero.
-  // Measured (steps 20-39, 64x32, dataset v2): temporal 9.9e-4, both 1.2e-5.
-  double forward[2] = {0, 0};
+  // The Obj-PoseNet too sees every instance pair in temporal order: where the intermediate frame
+  // is the earlier one its pair is swapped and its output inverted. Were the swapped rows left
+  // uninverted, half its outputs would mean the opposite motion and their gradients would cancel
+  // in the same way. (Inverting the other rows instead is an equivalent convention: the network
+  // then regresses P_{b->a}.)
+  // Measured (64x32, dataset v2): mean ego_forward over steps 20-39, temporal 9.9e-4, both 1.2e-5;
+  // mean object |t| over steps 40-59, temporal 8.5e-3, both 1.6e-4; with the swapped rows left
+  // uninverted (a temporary mutation of run_step) 1.4e-4, and with the other rows inverted 8.8e-3.
+  double forward[2] = {0, 0}, object[2] = {0, 0};
   for (int i = 0; i < 2; ++i) {
-    TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 40);
+    TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 60);
     c.oracle_depth = true;
     c.pose_order = i == 0 ? "temporal" : "both";
     const TrainResult r = train_model(c);
-    REQUIRE(r.log.size() == 40);
+    REQUIRE(r.log.size() == 60);
     for (std::size_t k = 20; k < 40; ++k) forward[i] += r.log[k].ego_forward / 20.0;
+    for (std::size_t k = 40; k < 60; ++k) object[i] += r.log[k].obj_translation / 20.0;
   }
+  UNSCOPED_INFO("mean object |t| over steps 40-59: temporal " << object[0] << ", both " << object[1]);
   CHECK(forward[0] > 2e-4);
   CHECK(forward[0] > 10 * std::abs(forward[1]));
+  CHECK(object[0] > 2e-3);
+  CHECK(object[0] > 10 * object[1]);
   TrainConfig bad = tiny_config("bad");
   bad.pose_order = "sideways";
   CHECK_THROWS_WITH(train_model(bad), Catch::Contains("--pose-order") && Catch::Contains("sideways"));
