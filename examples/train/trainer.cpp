@@ -876,7 +876,8 @@ TrainResult train_model(const TrainConfig& config) {
     if (config.write_pictures && have_pictures)
       write_step_picture(join_path(config.out, "pictures/last.png"), last_batch, last_pictures);
     if (config.evaluate_at_end) {
-      const auto frames = data.eval_frames();
+      if (eval_frames.empty()) eval_frames = data.eval_frames();  // already read for --eval-every
+      const std::vector<EvalFrame>& frames = eval_frames;
       if (frames.empty()) {
         if (dc.verbose) std::fprintf(stderr, "== no held-out frames with ground-truth depth: no evaluation\n");
       } else {
