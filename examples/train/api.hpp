@@ -6,6 +6,7 @@
 // units pay LibTorch's compile time.
 #pragma once
 
+#include <cmath>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -118,6 +119,17 @@ struct StepLog {
   double mean_depth = 0;       ///< mean predicted depth of the target frames
   double valid_fraction = 0;   ///< mean of the valid mask M^ (eq. 16) over the four directions
   std::int64_t instances = 0;  ///< instances in the re-arranged Obj-PoseNet batch
+  // The predicted translations against the ground truth, where the data has it (the synthetic data;
+  // Batch::ego_motion, object_motion in data.hpp), over the four directions; NaN without it:
+  double ego_motion_cos = std::nan("");       ///< mean cosine of predicted and true ego translation
+  double ego_motion_scale = std::nan("");     ///< sum of predicted / sum of true |t| (depth units per metre;
+                                              ///< the oracle scale with --oracle-depth)
+  double obj_motion_cos = std::nan("");       ///< mean cosine for the moving objects (true |t| > 5 cm)
+                                              ///< among the valid instances
+  double obj_motion_ratio = std::nan("");     ///< their sum of predicted / sum of true |t|, divided by
+                                              ///< ego_motion_scale: 1 when the object motions are as large,
+                                              ///< relative to the ego-motion, as they truly are
+  double parked_motion_ratio = std::nan("");  ///< mean predicted |t| of parked objects / that of the ego-motion (0 ideally)
   double seconds = 0;          ///< wall time of the step
 };
 

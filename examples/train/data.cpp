@@ -13,6 +13,8 @@
 
 #include <unistd.h>
 
+#include <Eigen/LU>
+
 #include <insta_dm/camera.hpp>
 #include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once for the whole example
 #include <insta_dm/synthetic/dataset.hpp>
@@ -501,6 +503,42 @@ const Association& Dataset::association(std::int64_t i) const {
   return associations_.emplace(i, std::move(as)).first->second;
 }
 
+namespace {
+
+Eigen::Matrix4d homogeneous(const io::Matrix34d& P) {
+  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
+  T.topRows<3>() = P;
+  return T;
+}
+
+/// Batch::ego_motion and object_motion of sample i (see data.hpp), before any flip.
+void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association& as, Index N, std::int64_t i,
+                         Batch& b) {
+  const Index first = t - 1;
+  for (int d = 0; d < 4; ++d) {
+    const Index fs = first + kDirections[d][0], ft = first + kDirections[d][1];
+    const Eigen::Matrix4d cam_s = homogeneous(s.camera_poses[static_cast<std::size_t>(fs)]);
+    const Eigen::Matrix4d cam_t = homogeneous(s.camera_poses[static_cast<std::size_t>(ft)]);
+    const Eigen::Vector3d ego = (cam_s.inverse() * cam_t).topRightCorner<3, 1>();
+    for (int c = 0; c < 3; ++c) b.ego_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>(i * 3 + c)] = float(ego[c]);
+    for (Index k = 0; k < std::min<Index>(N, as.size()); ++k) {
+      // Segmentation channel j (after channel 0) is the object with id j + 1 (kitti_vis.hpp).
+      const int id = as.channel[1][static_cast<std::size_t>(k)] + 1;
+      if (as.channel[0][static_cast<std::size_t>(k)] + 1 != id || as.channel[2][static_cast<std::size_t>(k)] + 1 != id) continue;
+      const auto o = std::find_if(s.objects.begin(), s.objects.end(), [&](const io::ObjectRecord& r) { return r.id == id; });
+      if (o == s.objects.end()) continue;
+      const Eigen::Matrix4d obj_s = homogeneous(o->poses[static_cast<std::size_t>(fs)]);
+      const Eigen::Matrix4d obj_t = homogeneous(o->poses[static_cast<std::size_t>(ft)]);
+      if (!obj_s.allFinite() || !obj_t.allFinite()) continue;
+      const Eigen::Vector3d m = (cam_t.inverse() * obj_s * obj_t.inverse() * cam_t).topRightCorner<3, 1>();
+      for (int c = 0; c < 3; ++c)
+        b.object_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>((i * N + k) * 3 + c)] = float(m[c]);
+    }
+  }
+}
+
+}  // namespace
+
 Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
   Batch b;
   b.B = static_cast<std::int64_t>(samples.size());
@@ -515,6 +553,13 @@ Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
   }
   b.has_depth = config_.load_depth;
   b.K.assign(static_cast<std::size_t>(b.B * 9), 0.0f);
+  b.has_motion = std::all_of(samples.begin(), samples.end(), [&](std::int64_t id) {
+    return id >= 0 && id < num_samples() && !scenes_[samples_[static_cast<std::size_t>(id)].scene].camera_poses.empty();
+  });
+  for (int d = 0; d < 4 && b.has_motion; ++d) {
+    b.ego_motion[static_cast<std::size_t>(d)].assign(static_cast<std::size_t>(b.B * 3), 0.0f);
+    b.object_motion[static_cast<std::size_t>(d)].assign(static_cast<std::size_t>(b.B * N * 3), std::nanf(""));
+  }
   for (std::int64_t i = 0; i < b.B; ++i) {
     const std::int64_t id = samples[static_cast<std::size_t>(i)];
     const Association& as = association(id);
@@ -570,6 +615,14 @@ Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
         std::copy(F.masks.data() + ch * H0 * W0, F.masks.data() + (ch + 1) * H0 * W0, chosen.data() + k * H0 * W0);
       }
       place(resize_nearest(chosen, H2, W2), b.masks[static_cast<std::size_t>(f)], N, N);
+    }
+    if (b.has_motion) {
+      ground_truth_motion(scenes_[smp.scene], smp.t, as, N, i, b);
+      if (flip)  // the mirrored camera frame: x -> -x
+        for (int d = 0; d < 4; ++d) {
+          b.ego_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>(i * 3)] *= -1.0f;
+          for (Index k = 0; k < N; ++k) b.object_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>((i * N + k) * 3)] *= -1.0f;
+        }
     }
     // Instances whose target mask survived the crop.
     for (Index k = 0; k < N; ++k) {

@@ -18,6 +18,8 @@
 //      over the valid instances of all directions, L_h over the valid instances of the three frames.
 // Every differentiable library operation runs through ops.hpp's autograd functions; the pose and
 // depth networks get their gradients through the library's analytic backward passes.
+// Where the data has ground-truth poses (the synthetic data), every step also compares the
+// predicted translations with the true ones (check_motion, StepLog's *_motion_* columns).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -182,6 +184,7 @@ struct BatchTensors {
   std::array<Tensor, 3> image, masks, depth;  // depth: ground truth, when loaded
   Tensor K;
   int64_t instances = 0;
+  std::array<Tensor, 4> ego_motion, object_motion;  // ground truth (Batch::has_motion), else undefined
 };
 
 BatchTensors to_tensors(const Batch& b) {
@@ -195,7 +198,58 @@ BatchTensors to_tensors(const Batch& b) {
   }
   t.K = torch::from_blob(const_cast<float*>(b.K.data()), {b.B, 3, 3}).clone();
   t.instances = b.instances;
+  for (int d = 0; d < 4 && b.has_motion; ++d) {
+    t.ego_motion[d] = torch::from_blob(const_cast<float*>(b.ego_motion[d].data()), {b.B, 3}).clone();
+    t.object_motion[d] = torch::from_blob(const_cast<float*>(b.object_motion[d].data()), {b.B, b.N, 3}).clone();
+  }
   return t;
+}
+
+/// StepLog's checks of the predicted motions against the ground truth (api.hpp); NaN without it.
+struct MotionCheck {
+  double ego_cos = std::nan(""), ego_scale = std::nan(""), obj_cos = std::nan(""), obj_ratio = std::nan(""),
+         parked_ratio = std::nan("");
+};
+
+/// Objects whose true motion (ego-compensated) is below this many metres per frame count as parked.
+constexpr double kParkedMetres = 0.05;
+
+/// ego[d]: P^0_{t->s} (B, 6) of direction d; obj[d]: P^k_{t->fw} (B, N, 6); obj_valid[d]: (B, N), or
+/// undefined without instances. Translations only: the ground truth is in metres, the prediction in
+/// depth units, so the checks are cosines and ratios of magnitudes.
+MotionCheck check_motion(const BatchTensors& bt, const std::array<Tensor, 4>& ego, const std::array<Tensor, 4>& obj,
+                         const std::array<Tensor, 4>& obj_valid) {
+  MotionCheck m;
+  if (!bt.ego_motion[0].defined()) return m;
+  torch::NoGradGuard no_grad;
+  const auto cosine = [](const Tensor& a, const Tensor& b) {
+    return ((a * b).sum(-1) / (a.norm(2, -1) * b.norm(2, -1)).clamp_min(1e-12)).mean().item<double>();
+  };
+  std::vector<Tensor> pe, ge;
+  for (int d = 0; d < 4; ++d) {
+    pe.push_back(ego[d].detach().narrow(1, 0, 3));
+    ge.push_back(bt.ego_motion[d]);
+  }
+  const Tensor Pe = torch::cat(pe), Ge = torch::cat(ge);
+  m.ego_cos = cosine(Pe, Ge);
+  const double true_ego = Ge.norm(2, 1).sum().item<double>();
+  if (true_ego > 0) m.ego_scale = Pe.norm(2, 1).sum().item<double>() / true_ego;
+  if (!obj_valid[0].defined()) return m;
+  std::vector<Tensor> po, go;
+  for (int d = 0; d < 4; ++d) {
+    const Tensor valid = obj_valid[d].logical_and(torch::isfinite(bt.object_motion[d]).all(-1));
+    po.push_back(obj[d].detach().narrow(2, 0, 3).index({valid}));
+    go.push_back(bt.object_motion[d].index({valid}));
+  }
+  const Tensor Po = torch::cat(po), Go = torch::cat(go);
+  const Tensor moving = Go.norm(2, 1) > kParkedMetres, parked = moving.logical_not();
+  if (moving.any().item<bool>()) {
+    const Tensor p = Po.index({moving}), g = Go.index({moving});
+    m.obj_cos = cosine(p, g);
+    m.obj_ratio = p.norm(2, 1).sum().item<double>() / g.norm(2, 1).sum().item<double>() / m.ego_scale;
+  }
+  if (parked.any().item<bool>()) m.parked_ratio = Po.index({parked}).norm(2, 1).mean().item<double>() / Pe.norm(2, 1).mean().item<double>();
+  return m;
 }
 
 struct StepResult {
@@ -203,6 +257,7 @@ struct StepResult {
   double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
   double ego_t = 0, ego_forward = 0, obj_t = 0, mean_depth = 0, valid_fraction = 0;
   int64_t obj_instances = 0;
+  MotionCheck motion;
   // For pictures (first sample of the batch).
   std::array<Tensor, 3> depth;
   Tensor ego_only, reconstruction, intermediate, propagated, target_masks, valid, weight;
@@ -226,9 +281,6 @@ StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
   r.mean_depth = D.mean().item<double>();
   return r;
 }
-
-/// The directions (source frame, target frame): frames 0 = t-1, 1 = t, 2 = t+1.
-constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
 
 // oracle_scale multiplies the ground-truth depth when the batch carries it (--oracle-depth).
 // temporal_pose: TrainConfig::pose_order "temporal".
@@ -341,6 +393,12 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
         }
       }
     }
+  }
+
+  {
+    std::array<Tensor, 4> ego;
+    for (int d = 0; d < 4; ++d) ego[d] = P[kDirections[d][1]][kDirections[d][0]];
+    r.motion = check_motion(bt, ego, obj_pose, obj_valid);
   }
 
   // 5-6. Stage B and the losses.
@@ -562,7 +620,8 @@ class Progress {
 
 const char* kCsvHeader =
     "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,ego_forward,obj_translation,"
-    "mean_depth,valid_fraction,obj_instances,seconds";
+    "mean_depth,valid_fraction,obj_instances,seconds,ego_motion_cos,ego_motion_scale,obj_motion_cos,obj_motion_ratio,"
+    "parked_motion_ratio";
 
 const char* kEvalCsvHeader =
     "step,abs_rel_all,abs_rel_background,abs_rel_object,sq_rel_all,rmse_all,rmse_log_all,a1_all,a1_background,"
@@ -585,11 +644,13 @@ void prepare_csv(const std::string& path, const char* header, int64_t keep_below
 }
 
 void append_csv(std::ofstream& f, const StepLog& s) {
-  char buf[400];
-  std::snprintf(buf, sizeof buf, "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f\n",
+  char buf[500];
+  std::snprintf(buf, sizeof buf,
+                "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f,%.6g,%.6g,%.6g,%.6g,%.6g\n",
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
                 s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation, s.ego_forward,
-                s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds);
+                s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds,
+                s.ego_motion_cos, s.ego_motion_scale, s.obj_motion_cos, s.obj_motion_ratio, s.parked_motion_ratio);
   f << buf;
   f.flush();
 }
@@ -829,6 +890,11 @@ TrainResult train_model(const TrainConfig& config) {
     log.obj_translation = r.obj_t;
     log.mean_depth = r.mean_depth;
     log.valid_fraction = r.valid_fraction;
+    log.ego_motion_cos = r.motion.ego_cos;
+    log.ego_motion_scale = r.motion.ego_scale;
+    log.obj_motion_cos = r.motion.obj_cos;
+    log.obj_motion_ratio = r.motion.obj_ratio;
+    log.parked_motion_ratio = r.motion.parked_ratio;
     bool finite = std::isfinite(loss);
     if (finite) {
       r.loss.backward();

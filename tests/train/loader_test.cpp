@@ -48,8 +48,11 @@ int box_at(Index t, Index x, Index y) {
   return -1;
 }
 
-/// The segmentation channel (1-based id) of box k in frame t: a different order in every frame.
-int channel_of(int k, Index t) { return 1 + static_cast<int>((k + 3 * t) % 4); }
+/// The segmentation channel (1-based id) of box k in frame t: a different order in every frame, or
+/// with `tracked` (the synthetic data's form) box k is channel k + 1 in every frame.
+int channel_of(int k, Index t, bool tracked = false) {
+  return 1 + (tracked ? k : static_cast<int>((k + 3 * t) % 4));
+}
 
 Eigen::Matrix3d test_K() {
   Eigen::Matrix3d K;
@@ -57,7 +60,7 @@ Eigen::Matrix3d test_K() {
   return K;
 }
 
-void write_scene(const io::KittiVisLayout& layout, const std::string& name, bool with_depth) {
+void write_scene(const io::KittiVisLayout& layout, const std::string& name, bool with_depth, bool tracked = false) {
   layout.create_scene_dirs(name);
   io::write_intrinsics(layout.intrinsics_path(name), test_K());
   for (Index t = 0; t < kF; ++t) {
@@ -69,7 +72,7 @@ void write_scene(const io::KittiVisLayout& layout, const std::string& name, bool
         const int k = box_at(t, x, y);
         for (Index c = 0; c < 3; ++c)
           img(c, y, x) = k < 0 ? 0.2f + 0.01f * float((x * 7 + y * 3 + c) % 50) : 0.3f + 0.15f * float(k) + 0.05f * float(c);
-        ids(y, x) = k < 0 ? 0 : channel_of(k, t);
+        ids(y, x) = k < 0 ? 0 : channel_of(k, t, tracked);
         depth(y, x) = k < 0 ? 30.0f : 10.0f + float(k);
       }
     io::write_image(layout.image_path(name, t), img);
@@ -89,11 +92,11 @@ void write_scene(const io::KittiVisLayout& layout, const std::string& name, bool
   }
 }
 
-std::string write_dataset(const std::string& tag) {
+std::string write_dataset(const std::string& tag, bool tracked = false) {
   const std::string root = (fs::temp_directory_path() / ("insta_dm_loader_test_" + tag)).string();
   fs::remove_all(root);
   const io::KittiVisLayout layout(root);
-  write_scene(layout, "seq_a", false);
+  write_scene(layout, "seq_a", false, tracked);
   write_scene(layout, "seq_b", true);
   io::write_scene_list(layout.split_path("train"), {"seq_a"});
   io::write_scene_list(layout.split_path("val"), {"seq_b"});
@@ -271,6 +274,139 @@ TEST_CASE("loader: held-out frames label object pixels with objects.txt's motion
   // Without objects.txt (the scenes of write_dataset elsewhere) the labels are absent.
   Dataset plain(config_for(write_dataset("eval_no_motion")));
   CHECK(plain.eval_frames().front().motion.empty());
+}
+
+namespace {
+
+/// [R | t] with R the rotation by 90 degrees about y: the camera's z axis is the world's x axis.
+io::Matrix34d yawed(double x, double y, double z) {
+  io::Matrix34d P;
+  P << 0, 0, 1, x, 0, 1, 0, y, -1, 0, 0, z;
+  return P;
+}
+
+/// Translation (x, y, z) of direction d, sample i, channel k (or the ego-motion with k < 0).
+std::array<float, 3> motion_at(const Batch& b, int d, Index i, Index k) {
+  const std::vector<float>& v = k < 0 ? b.ego_motion[static_cast<std::size_t>(d)] : b.object_motion[static_cast<std::size_t>(d)];
+  const std::size_t at = static_cast<std::size_t>(k < 0 ? i * 3 : (i * b.N + k) * 3);
+  return {v[at], v[at + 1], v[at + 2]};
+}
+
+}  // namespace
+
+TEST_CASE("loader: ground-truth ego and object motions from poses/ and objects/", "[loader]") {
+  // The camera drives along the world's x axis, 0.5 m per frame, its z axis along the world's x
+  // (yawed by 90 degrees, so that a mix-up of world and camera frames shows). Object 1 (box A)
+  // moves by (0.8, 0, -0.3) m per frame in the world, that is by (0.3, 0, 0.8) in the camera's
+  // frame; object 2 (box B) is parked; object 3 (box C) has no pose in frame 3; object 4 (box D)
+  // leaves after frame 1 and is never associated.
+  const std::string root = write_dataset("motion", /*tracked=*/true);
+  const io::KittiVisLayout layout(root);
+  std::vector<io::Matrix34d> camera;
+  for (Index t = 0; t < kF; ++t) camera.push_back(yawed(0.5 * double(t), 0, 0));
+  io::write_poses(layout.poses_path("seq_a"), camera);
+  std::vector<io::ObjectRecord> records;
+  for (int id = 1; id <= 4; ++id) {
+    io::ObjectRecord o;
+    o.id = id;
+    o.object_class = "car";
+    o.motion = id == 1 ? "moving" : "parked";
+    o.size = Eigen::Vector3d(1.8, 1.5, 4.0);
+    for (Index t = 0; t < kF; ++t) {
+      io::Matrix34d P = io::Matrix34d::Identity();
+      P.col(3) = id == 1 ? Eigen::Vector3d(10 + 0.8 * double(t), 0, -0.3 * double(t)) : Eigen::Vector3d(5, 1, double(id));
+      if (id == 3 && t == 3) P.setConstant(std::nan(""));
+      o.poses.push_back(P);
+    }
+    io::write_poses(layout.object_poses_path("seq_a", id), o.poses);
+    records.push_back(o);
+  }
+  io::write_object_records(layout.objects_info_path("seq_a"), records);
+
+  Dataset data(config_for(root));
+  Rng rng(0);
+  // Samples 0, 1, 2 are t = 1, 2, 3 (frames t-1, t, t+1).
+  const Batch b = data.batch({0, 1, 2}, rng);
+  REQUIRE(b.has_motion);
+  REQUIRE(b.N == 3);
+  // Directions (s, t) of kDirections: (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1); with
+  // dt = frame(s) - frame(t): -1, +1, +1, -1.
+  const std::array<double, 4> dt = {-1, 1, 1, -1};
+  for (int d = 0; d < 4; ++d)
+    for (Index i = 0; i < 3; ++i) {
+      INFO("direction " << d << ", sample " << i);
+      // P^0_{t->s}: the earlier camera is behind, so target points lie further ahead of it.
+      const auto ego = motion_at(b, d, i, -1);
+      CHECK(ego[0] == Approx(0).margin(1e-6));
+      CHECK(ego[1] == Approx(0).margin(1e-6));
+      CHECK(ego[2] == Approx(-0.5 * dt[static_cast<std::size_t>(d)]));
+      // Box A, the largest, is channel 0: it moved by dt (0.3, 0, 0.8) between the two frames.
+      const auto a = motion_at(b, d, i, 0);
+      CHECK(a[0] == Approx(0.3 * dt[static_cast<std::size_t>(d)]));
+      CHECK(a[1] == Approx(0).margin(1e-6));
+      CHECK(a[2] == Approx(0.8 * dt[static_cast<std::size_t>(d)]));
+      const auto parked = motion_at(b, d, i, 1);
+      for (float v : parked) CHECK(v == Approx(0).margin(1e-6));
+      // Box C: unknown where frame 3 is involved (sample 1: t+1 = 3; sample 2: t = 3).
+      const auto c = motion_at(b, d, i, 2);
+      const bool frame3 = (i == 1 && (d == 2 || d == 3)) || i == 2;
+      for (float v : c) CHECK(std::isnan(v) == frame3);
+      if (!frame3)
+        for (float v : c) CHECK(v == Approx(0).margin(1e-6));
+    }
+
+  SECTION("a horizontal flip mirrors the x components") {
+    DataConfig c = config_for(root);
+    c.augment = true;
+    Dataset augmented(c);
+    Rng arng(3);
+    std::array<int, 2> signs{};
+    for (int trial = 0; trial < 12; ++trial) {
+      const Batch f = augmented.batch({0}, arng);
+      // The flip is told by K: flip_intrinsics puts cx at W - 1 - cx, so the static box C
+      // (x in [42, 44)) ends up left of the principal point. A is channel 0 unless cropped away.
+      const auto a = motion_at(f, 0, 0, 0);
+      if (std::isnan(a[0])) continue;
+      const auto ego = motion_at(f, 0, 0, -1);
+      CHECK(ego[2] == Approx(0.5));
+      CHECK(std::abs(a[0]) == Approx(0.3));
+      CHECK(a[2] == Approx(-0.8));
+      double su = 0, n = 0;
+      for (Index y = 0; y < kH; ++y)
+        for (Index x = 0; x < kW; ++x)
+          if (f.masks[1][static_cast<std::size_t>((0 * 3 + 2) * kH * kW + y * kW + x)] > 0.5f) {
+            su += double(x);
+            n += 1;
+          }
+      if (n == 0) continue;
+      const bool flipped = su / n < f.K[2];
+      CHECK(a[0] == Approx(flipped ? 0.3 : -0.3));
+      signs[flipped ? 1 : 0] += 1;
+    }
+    CHECK(signs[0] > 0);
+    CHECK(signs[1] > 0);
+  }
+  SECTION("channels of different objects in the three frames have no object motion") {
+    const std::string permuted = write_dataset("motion_permuted");
+    const io::KittiVisLayout pl(permuted);
+    io::write_poses(pl.poses_path("seq_a"), camera);
+    for (const auto& o : records) io::write_poses(pl.object_poses_path("seq_a", o.id), o.poses);
+    io::write_object_records(pl.objects_info_path("seq_a"), records);
+    Dataset pdata(config_for(permuted));
+    const Batch p = pdata.batch({0}, rng);
+    REQUIRE(p.has_motion);
+    CHECK(motion_at(p, 0, 0, -1)[2] == Approx(0.5));
+    for (int d = 0; d < 4; ++d)
+      CHECK(std::all_of(p.object_motion[static_cast<std::size_t>(d)].begin(), p.object_motion[static_cast<std::size_t>(d)].end(),
+                        [](float v) { return std::isnan(v); }));
+  }
+  SECTION("without poses/ there is none") {
+    Dataset plain(config_for(write_dataset("motion_none")));
+    const Batch p = plain.batch({0}, rng);
+    CHECK_FALSE(p.has_motion);
+    CHECK(p.ego_motion[0].empty());
+    CHECK(p.object_motion[0].empty());
+  }
 }
 
 TEST_CASE("loader: flow consistency marks occluded and out-of-view pixels", "[loader]") {

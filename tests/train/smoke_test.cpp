@@ -336,7 +336,7 @@ TEST_CASE("--pose-order temporal: with the true depth the PoseNets find the dire
   // Measured (64x32, dataset v2): mean ego_forward over steps 20-39, temporal 9.9e-4, both 1.2e-5;
   // mean object |t| over steps 40-59, temporal 8.5e-3, both 1.6e-4; with the swapped rows left
   // uninverted (a temporary mutation of run_step) 1.4e-4, and with the other rows inverted 8.8e-3.
-  double forward[2] = {0, 0}, object[2] = {0, 0};
+  double forward[2] = {0, 0}, object[2] = {0, 0}, ego_cos[2] = {0, 0}, parked[2] = {0, 0};
   for (int i = 0; i < 2; ++i) {
     TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 60);
     c.oracle_depth = true;
@@ -344,9 +344,23 @@ TEST_CASE("--pose-order temporal: with the true depth the PoseNets find the dire
     const TrainResult r = train_model(c);
     REQUIRE(r.log.size() == 60);
     for (std::size_t k = 20; k < 40; ++k) forward[i] += r.log[k].ego_forward / 20.0;
-    for (std::size_t k = 40; k < 60; ++k) object[i] += r.log[k].obj_translation / 20.0;
+    for (std::size_t k = 40; k < 60; ++k) {
+      object[i] += r.log[k].obj_translation / 20.0;
+      ego_cos[i] += r.log[k].ego_motion_cos / 20.0;
+      parked[i] += r.log[k].parked_motion_ratio / 20.0;
+    }
   }
   UNSCOPED_INFO("mean object |t| over steps 40-59: temporal " << object[0] << ", both " << object[1]);
+  UNSCOPED_INFO("mean cosine of the ego translation with the ground truth over steps 40-59: temporal "
+                << ego_cos[0] << ", both " << ego_cos[1] << "; parked_motion_ratio " << parked[0] << ", " << parked[1]);
+  // The ground truth of the synthetic data (Batch::ego_motion): the temporal-order Ego-PoseNet
+  // points its translations the right way (measured: mean cosine 0.946 over steps 40-59, with
+  // both orders 0.031). Its magnitude is still ~10% of the truth (ego_motion_scale 9.5e-4 against
+  // the oracle scale 0.01): the only instances this tiny scene shows are parked (objects.txt), and
+  // the Obj-PoseNet's 8.5e-3 makes up for the missing ego-motion on them (parked_motion_ratio 8.5).
+  CHECK(ego_cos[0] > 0.8);
+  CHECK(ego_cos[0] > ego_cos[1] + 0.5);
+  CHECK(std::isfinite(parked[0]));
   CHECK(forward[0] > 2e-4);
   CHECK(forward[0] > 10 * std::abs(forward[1]));
   CHECK(object[0] > 2e-3);
