@@ -125,7 +125,9 @@ struct StepLog {
   double ego_motion_scale = std::nan("");     ///< sum of predicted / sum of true |t| (depth units per metre;
                                               ///< the oracle scale with --oracle-depth)
   double obj_motion_cos = std::nan("");       ///< mean cosine for the moving objects (true |t| > 5 cm)
-                                              ///< among the valid instances
+                                              ///< among the valid instances, of their own motion in the
+                                              ///< target frame (P^k_{t->fw}; inverse variants:
+                                              ///< P^0_{s->t} o P^k_{t->s})
   double obj_motion_ratio = std::nan("");     ///< their sum of predicted / sum of true |t|, divided by
                                               ///< ego_motion_scale: 1 when the object motions are as large,
                                               ///< relative to the ego-motion, as they truly are

@@ -329,6 +329,17 @@ Tensor inverse_warp_image(OpState& state, const Tensor& image, const Tensor& dep
 
 Tensor pose_inverse(const Tensor& pose) { return PoseInverseFn::apply(pose)[0]; }
 
+Tensor pose_compose(const Tensor& bc, const Tensor& ab) {
+  TORCH_CHECK(bc.dim() == 2 && bc.size(1) == 6 && ab.sizes() == bc.sizes(),
+              "pose_compose: expected two (M, 6) pose tensors of the same shape, got ", bc.sizes(), " and ", ab.sizes());
+  const Tensor a = bc.detach().to(torch::kFloat64).contiguous(), b = ab.detach().to(torch::kFloat64).contiguous();
+  Tensor out = torch::empty_like(a);
+  for (int64_t m = 0; m < a.size(0); ++m)
+    Eigen::Map<Vector6<double>>(out.data_ptr<double>() + 6 * m) = insta_dm::pose_compose<double>(
+        Eigen::Map<const Vector6<double>>(a.data_ptr<double>() + 6 * m), Eigen::Map<const Vector6<double>>(b.data_ptr<double>() + 6 * m));
+  return out.to(bc.scalar_type());
+}
+
 Tensor reconstruction_loss(OpState& state, const Tensor& target, const Tensor& synthesized, const Tensor& weight,
                            const Tensor& valid) {
   return ReconstructionLossFn::apply(&state, target, synthesized, weight, valid);

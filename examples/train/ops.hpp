@@ -63,6 +63,10 @@ torch::Tensor inverse_warp_image(OpState& state, const torch::Tensor& image, con
 /// The inverse motion P_{b->a} of each row of P_{a->b} (M, 6) (insta_dm::pose_inverse), differentiable.
 torch::Tensor pose_inverse(const torch::Tensor& pose);
 
+/// The composed motion P_{a->c} = P_{b->c} o P_{a->b} of each row of bc and ab (M, 6)
+/// (insta_dm::pose_compose), no gradient: for the motion diagnostics.
+torch::Tensor pose_compose(const torch::Tensor& bc, const torch::Tensor& ab);
+
 /// L_r (eq. 21): scalar; gradients to the synthesized image and the weight.
 torch::Tensor reconstruction_loss(OpState& state, const torch::Tensor& target, const torch::Tensor& synthesized,
                                   const torch::Tensor& weight, const torch::Tensor& valid);

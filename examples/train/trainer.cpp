@@ -214,11 +214,20 @@ struct MotionCheck {
 /// Objects whose true motion (ego-compensated) is below this many metres per frame count as parked.
 constexpr double kParkedMetres = 0.05;
 
-/// ego[d]: P^0_{t->s} (B, 6) of direction d; obj[d]: P^k_{t->fw} (B, N, 6); obj_valid[d]: (B, N), or
-/// undefined without instances. Translations only: the ground truth is in metres, the prediction in
-/// depth units, so the checks are cosines and ratios of magnitudes.
+/// The inverse variants warp an object straight from I_s with P^k_{t->s}, which includes the camera's
+/// motion; P^0_{s->t} o P^k_{t->s} is the object's own motion in the target frame, what the forward
+/// variants' P^k_{t->fw} is. obj (B, N, 6), ego_st (B, 6); returns (B, N, 6).
+Tensor own_motion(const Tensor& obj, const Tensor& ego_st) {
+  const int64_t B = obj.size(0), N = obj.size(1);
+  return pose_compose(ego_st.unsqueeze(1).expand({B, N, 6}).reshape({B * N, 6}), obj.reshape({B * N, 6})).view({B, N, 6});
+}
+
+/// ego[d]: P^0_{t->s} (B, 6) of direction d; obj[d]: the object motions of direction d (B, N, 6),
+/// P^k_{t->fw}, or with ego_st (the inverse variants: P^0_{s->t} per direction) P^k_{t->s};
+/// obj_valid[d]: (B, N), or undefined without instances. Translations only: the ground truth is in
+/// metres, the prediction in depth units, so the checks are cosines and ratios of magnitudes.
 MotionCheck check_motion(const BatchTensors& bt, const std::array<Tensor, 4>& ego, const std::array<Tensor, 4>& obj,
-                         const std::array<Tensor, 4>& obj_valid) {
+                         const std::array<Tensor, 4>& obj_valid, const std::array<Tensor, 4>* ego_st) {
   MotionCheck m;
   if (!bt.ego_motion[0].defined()) return m;
   torch::NoGradGuard no_grad;
@@ -238,7 +247,8 @@ MotionCheck check_motion(const BatchTensors& bt, const std::array<Tensor, 4>& eg
   std::vector<Tensor> po, go;
   for (int d = 0; d < 4; ++d) {
     const Tensor valid = obj_valid[d].logical_and(torch::isfinite(bt.object_motion[d]).all(-1));
-    po.push_back(obj[d].detach().narrow(2, 0, 3).index({valid}));
+    const Tensor own = ego_st ? own_motion(obj[d], (*ego_st)[d]) : obj[d].detach();
+    po.push_back(own.narrow(2, 0, 3).index({valid}));
     go.push_back(bt.object_motion[d].index({valid}));
   }
   const Tensor Po = torch::cat(po), Go = torch::cat(go);
@@ -396,9 +406,12 @@ StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const Va
   }
 
   {
-    std::array<Tensor, 4> ego;
-    for (int d = 0; d < 4; ++d) ego[d] = P[kDirections[d][1]][kDirections[d][0]];
-    r.motion = check_motion(bt, ego, obj_pose, obj_valid);
+    std::array<Tensor, 4> ego, ego_st;
+    for (int d = 0; d < 4; ++d) {
+      ego[d] = P[kDirections[d][1]][kDirections[d][0]];
+      ego_st[d] = P[kDirections[d][0]][kDirections[d][1]];
+    }
+    r.motion = check_motion(bt, ego, obj_pose, obj_valid, flags.forward_objects ? nullptr : &ego_st);
   }
 
   // 5-6. Stage B and the losses.

@@ -601,3 +601,19 @@ TEST_CASE("pose_inverse: known answers, the library's inverse per row, gradient 
               {{0, 0.3}}};
   check_gradients(c, 91);
 }
+
+TEST_CASE("pose_compose: P_{b->c} o P_{a->b} per row, known answers", "[ops]") {
+  // A yaw a about z after a translation (1, 0, 0): t = R_z(a) (1, 0, 0) = (cos a, sin a, 0), euler
+  // (0, 0, a). In the other order the translation would stay (1, 0, 0).
+  const double a = 0.3;
+  const Tensor bc = poses({{0.f, 0.f, 0.f, 0.f, 0.f, float(a)}, {0.5f, 0.f, 0.f, 0.f, 0.f, 0.f}});
+  const Tensor ab = poses({{1.f, 0.f, 0.f, 0.f, 0.f, 0.f}, {0.f, 0.f, 0.f, 0.f, 0.f, float(a)}});
+  const Tensor expected = poses({{float(std::cos(a)), float(std::sin(a)), 0.f, 0.f, 0.f, float(a)},
+                                 {0.5f, 0.f, 0.f, 0.f, 0.f, float(a)}});
+  CHECK(torch::allclose(pose_compose(bc, ab), expected, 1e-6, 1e-6));
+  // A motion composed with its inverse is the identity.
+  const Tensor p = poses({{0.4f, -0.3f, 0.9f, 0.05f, -0.12f, 0.2f}, {-0.02f, 0.01f, -0.9f, -0.3f, 0.25f, -0.1f}});
+  CHECK(pose_compose(pose_inverse(p), p).abs().max().item<double>() < 1e-6);
+  CHECK(pose_compose(p, pose_inverse(p)).abs().max().item<double>() < 1e-6);
+  CHECK_THROWS(pose_compose(p, torch::zeros({3, 6})));
+}
