@@ -13,8 +13,6 @@
 
 #include <unistd.h>
 
-#include <Eigen/LU>
-
 #include <insta_dm/camera.hpp>
 #include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once for the whole example
 #include <insta_dm/synthetic/dataset.hpp>
@@ -505,21 +503,17 @@ const Association& Dataset::association(std::int64_t i) const {
 
 namespace {
 
-Eigen::Matrix4d homogeneous(const io::Matrix34d& P) {
-  Eigen::Matrix4d T = Eigen::Matrix4d::Identity();
-  T.topRows<3>() = P;
-  return T;
-}
-
 /// Batch::ego_motion and object_motion of sample i (see data.hpp), before any flip.
 void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association& as, Index N, std::int64_t i,
                          Batch& b) {
+  using synthetic::RigidTransform;
   const Index first = t - 1;
   for (int d = 0; d < 4; ++d) {
     const Index fs = first + kDirections[d][0], ft = first + kDirections[d][1];
-    const Eigen::Matrix4d cam_s = homogeneous(s.camera_poses[static_cast<std::size_t>(fs)]);
-    const Eigen::Matrix4d cam_t = homogeneous(s.camera_poses[static_cast<std::size_t>(ft)]);
-    const Eigen::Vector3d ego = (cam_s.inverse() * cam_t).topRightCorner<3, 1>();
+    const RigidTransform cam_s = RigidTransform::from_matrix(s.camera_poses[static_cast<std::size_t>(fs)]);
+    const RigidTransform cam_t = RigidTransform::from_matrix(s.camera_poses[static_cast<std::size_t>(ft)]);
+    const RigidTransform world_to_t = cam_t.inverse();
+    const Eigen::Vector3d ego = (cam_s.inverse() * cam_t).t;
     for (int c = 0; c < 3; ++c) b.ego_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>(i * 3 + c)] = float(ego[c]);
     for (Index k = 0; k < std::min<Index>(N, as.size()); ++k) {
       // Segmentation channel j (after channel 0) is the object with id j + 1 (kitti_vis.hpp).
@@ -527,10 +521,11 @@ void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association&
       if (as.channel[0][static_cast<std::size_t>(k)] + 1 != id || as.channel[2][static_cast<std::size_t>(k)] + 1 != id) continue;
       const auto o = std::find_if(s.objects.begin(), s.objects.end(), [&](const io::ObjectRecord& r) { return r.id == id; });
       if (o == s.objects.end()) continue;
-      const Eigen::Matrix4d obj_s = homogeneous(o->poses[static_cast<std::size_t>(fs)]);
-      const Eigen::Matrix4d obj_t = homogeneous(o->poses[static_cast<std::size_t>(ft)]);
+      const io::Matrix34d& obj_s = o->poses[static_cast<std::size_t>(fs)];
+      const io::Matrix34d& obj_t = o->poses[static_cast<std::size_t>(ft)];
       if (!obj_s.allFinite() || !obj_t.allFinite()) continue;
-      const Eigen::Vector3d m = (cam_t.inverse() * obj_s * obj_t.inverse() * cam_t).topRightCorner<3, 1>();
+      const Eigen::Vector3d m =
+          (world_to_t * RigidTransform::from_matrix(obj_s) * RigidTransform::from_matrix(obj_t).inverse() * cam_t).t;
       for (int c = 0; c < 3; ++c)
         b.object_motion[static_cast<std::size_t>(d)][static_cast<std::size_t>((i * N + k) * 3 + c)] = float(m[c]);
     }
