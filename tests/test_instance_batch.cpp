@@ -36,8 +36,13 @@ TEST_CASE("instance counts {3, 1, 0, 2} re-arrange into a batch of 6, largest fi
   // image 2 has none: all its slots are empty
   for (Index s = 0; s < 3; ++s)
     for (Index x = 0; x < 8; ++x) CHECK(o1(2, s, s, x) == 0.0f);
-  // §3.3 normalisation: 1 / (pixels * number of instances)
-  CHECK(ib.gradient_scale(0) == Approx(1.0 / (10.0 * 6.0)));
+  // §3.3 normalisation: 1 / pixels, scaled so that the factors average 1 over the 6 instances
+  const double mean_inverse = (1.0 / 10 + 1.0 / 6 + 1.0 / 4 + 1.0 / 8 + 1.0 / 12 + 1.0 / 2) / 6.0;
+  CHECK(ib.gradient_scale(0) == Approx(0.1 / mean_inverse));
+  CHECK(ib.gradient_scale(5) == Approx(0.5 / mean_inverse));
+  double sum = 0;
+  for (Index i = 0; i < ib.total(); ++i) sum += ib.gradient_scale(i);
+  CHECK(sum == Approx(6.0));
 }
 
 TEST_CASE("at most max_per_image are kept, and only instances seen in both frames", "[instance_batch]") {

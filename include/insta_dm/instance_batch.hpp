@@ -31,9 +31,15 @@ struct InstanceBatch {
   Index total() const { return static_cast<Index>(image.size()); }
 
   /// §3.3: "the gradients for individual instances are normalised by the number of pixels in an
-  /// object, as well as the number of instances": the factor 1 / (pixels_i * total) for instance i.
+  /// object, as well as the number of instances": 1 / (pixels_i total), times the batch's constant
+  /// that makes the factors average 1, so that the step size of Obj-PoseNet does not depend on the
+  /// objects' sizes or number: (1 / pixels_i) / mean_j (1 / pixels_j). A pixel count of 0 counts as 1.
   double gradient_scale(Index i) const {
-    return 1.0 / (double(std::max<Index>(pixels[static_cast<std::size_t>(i)], 1)) * double(std::max<Index>(total(), 1)));
+    const auto inv = [&](std::size_t j) { return 1.0 / double(std::max<Index>(pixels[j], 1)); };
+    double mean = 0;
+    for (std::size_t j = 0; j < pixels.size(); ++j) mean += inv(j);
+    mean /= double(std::max<Index>(total(), 1));
+    return inv(static_cast<std::size_t>(i)) / mean;
   }
 };
 

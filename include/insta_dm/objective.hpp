@@ -1,45 +1,136 @@
-// insta_dm/objective.hpp: the training objective of paper eq. 1 for a pair of frames, both
-// directions, with gradients of every depth map, ego pose, object pose and the height prior.
+// insta_dm/objective.hpp: the training objective of paper eq. 1 over a training sample (a pair, or
+// the three-frame cyclic scheme of §4.1 and Fig. 7), with the instance-wise mini-batch of §3.3 and
+// the gradients of every depth map, ego pose, object motion and the height prior.
 //
 //   L = lambda_r L_r + lambda_g L_g + lambda_s L_s + lambda_t L_t + lambda_h L_h      (eq. 1)
-//   L_r = sum_d L_r(I_t, I^_d, V_d, M^_d)           eq. 21, direction d: s = d -> t = 1 - d
-//   L_g = sum_d L_g(D^diff_d, M^_d)                  eq. 22
-//   L_s = L_s(D_1, I_1) + L_s(D_2, I_2)              eq. 23 (each frame once)
-//   L_t = sum_d L_t(t(P^k_{t->s}), D^fw_d M^fw_d, D_t M_t)   eq. 24, see below
-//   L_h = (L_h(D_1, M_1) + L_h(D_2, M_2)) / 2        eq. 25 (as the reference averages)
-// with the weights and forms of Options (Options::paper() or Options::reference()).
+// over the directions d (s -> t) of the SynthesisScheme and its F frames, every term a mean:
+//   L_r = mean_d L_r(I_t, I^_d, W_d, M^_d)      eq. 21; W_d = V_d (eq. 20), or M^_d without L_g
+//   L_g = mean_d L_g(D^diff_d, M^_d)            eq. 22
+//   L_s = mean_f L_s(D_f, I_f)                  eq. 23
+//   L_t = mean over the valid instances of every direction of |t(P^k_{t->s}) - t_p^k|_1   eq. 24
+//   L_h = mean over the valid instances of every frame                                      eq. 25
+// with the forms and weights of Options (Options::paper() or Options::reference()), and the
+// configurations of Table 1 (Variant). Means, so that the weights do not depend on the scheme, the
+// image size or the number of instances.
 //
-// L_t, sign and frame: direction d inverse-warps the forward-warped instance with P^k_{t->s}, which
-// maps the object's points in the target frame onto the forward-warped frame. So its translation
-// is compared with t_p = mean(X_fw^k) - mean(X_t^k), both in camera t. (The paper's words, "the
-// mean of the forward-warped frame subtracted from the target's", describe the opposite motion
-// P^k_{s->t}; we pick the one that lives in the same camera as the pose it constrains.) t_p is a
-// constant prior unless Options::translation_prior_constant is false.
+// L_t's frame: direction d warps the instance of the intermediate frame with P^k_{t->s}, which maps
+// the object's points of the target frame onto the intermediate frame; its translation is compared
+// with t_p = mean X_fw - mean X_t, both in camera t (docs/conventions.md, "Object motions").
 //
-// Use: warp(frames) runs stage A (the Obj-PoseNet inputs are then in synthesis().direction(d)),
-// evaluate(object_pose, height_prior) runs stage B and the terms, backward(...) the gradients.
-// The gradients are those of L exactly; the per-instance normalisation of the mini-batch
-// re-arrangement (instance_batch.hpp, InstanceBatch::gradient_scale) is for the caller to apply
-// to the object-pose gradients it feeds Obj-PoseNet.
+// Obj-PoseNet sits between the two stages:
+//   1. warp(sample)                   stage A; instances() lists the re-arranged instances (§3.3):
+//                                     every instance present in the target and the intermediate frame
+//                                     of every direction, one network batch;
+//   2. object_inputs(first, second)   the network's input pairs (eq. 11), in ObjectInputOrder;
+//   3. evaluate(motion, p_h)          the network's output (total, 6) -> P^k_{t->s} per direction
+//                                     (inverted where the pair was swapped, averaged per
+//                                     SynthesisScheme::same_motion), stage B and the terms;
+//   4. backward(grads)                every gradient; the object motions' is normalised per instance
+//                                     (InstanceBatch::gradient_scale) when the config says so.
+// An autograd system wraps one Function per stage: stage A (depths, ego poses -> intermediate
+// frames: ObjectiveGrads::warped_* given to backward, then warp_backward), the object inputs
+// (object_inputs_backward) and stage B.
 #pragma once
 
 #include <array>
+#include <string>
 #include <vector>
 
 #include "detail/check.hpp"
-#include "instance_synthesis.hpp"
+#include "instance_batch.hpp"
+#include "instance_wise_synthesis.hpp"
 #include "losses.hpp"
 #include "options.hpp"
+#include "se3.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
+
+/// The configurations of the paper's Table 1.
+enum class Variant { baseline, baseline_gc, inverse, inverse_gc, forward, full };
+
+struct VariantFlags {
+  bool instances;        ///< instance masks used (background-masked Ego-PoseNet input, Obj-PoseNet)
+  bool geometric;        ///< L_g and the (1 - D^diff) factor of V (eq. 20)
+  bool forward_objects;  ///< objects through the forward-warped intermediate frame (else from I_s)
+};
+
+inline VariantFlags flags_of(Variant v) {
+  switch (v) {
+    case Variant::baseline: return {false, false, false};
+    case Variant::baseline_gc: return {false, true, false};
+    case Variant::inverse: return {true, false, false};
+    case Variant::inverse_gc: return {true, true, false};
+    case Variant::forward: return {true, false, true};
+    case Variant::full: break;
+  }
+  return {true, true, true};
+}
+
+inline const char* name_of(Variant v) {
+  switch (v) {
+    case Variant::baseline: return "baseline";
+    case Variant::baseline_gc: return "baseline+gc";
+    case Variant::inverse: return "inverse";
+    case Variant::inverse_gc: return "inverse+gc";
+    case Variant::forward: return "forward";
+    case Variant::full: break;
+  }
+  return "full";
+}
+
+inline std::vector<Variant> all_variants() {
+  return {Variant::baseline, Variant::baseline_gc, Variant::inverse, Variant::inverse_gc, Variant::forward, Variant::full};
+}
+
+/// The inverse of name_of; std::invalid_argument naming the accepted values otherwise.
+inline Variant parse_variant(const std::string& name) {
+  for (Variant v : all_variants())
+    if (name == name_of(v)) return v;
+  throw std::invalid_argument("unknown variant '" + name +
+                              "': expected one of baseline, baseline+gc, inverse, inverse+gc, forward, full");
+}
+
+/// The order of the two images of an Obj-PoseNet input pair, whose output is the motion from the
+/// first to the second.
+enum class ObjectInputOrder {
+  target_first,   ///< (M^k_t I_t, M^{fw,k} I^fw): the output is P^k_{t->s} itself
+  earlier_first,  ///< the earlier frame in time first: pairs whose intermediate frame is earlier
+                  ///< than the target are swapped and their output inverted (pose_inverse)
+};
+
+struct ObjectiveConfig {
+  SynthesisScheme scheme = SynthesisScheme::pair();
+  Variant variant = Variant::full;
+  ObjectInputOrder object_order = ObjectInputOrder::target_first;
+  /// §3.3: scale each instance's object-motion gradient by InstanceBatch::gradient_scale.
+  bool normalise_instance_gradients = true;
+  /// The network's image normalisation in object_inputs: (I - mean) / std before masking.
+  double input_mean = 0.0, input_std = 1.0;
+};
 
 /// The value of every term of eq. 1 (unweighted) and the weighted total.
 struct ObjectiveTerms {
   double reconstruction = 0, geometric = 0, smoothness = 0, translation = 0, height = 0;
   double total = 0;
+  Index translation_instances = 0;  ///< instances that count in L_t
+  Index height_instances = 0;       ///< instances that count in L_h
 };
 
+/// Gradients to fill; every defined view is overwritten.
+template <class T>
+struct ObjectiveGrads {
+  std::vector<TensorView<T, 4>> depth;        ///< per frame (B, 1, H, W)
+  std::vector<TensorView<T, 2>> ego_pose;     ///< per direction: dL/dP^0_{t->s} (B, 6)
+  TensorView<T, 2> object_motion;             ///< the network outputs' (total, 6), after evaluate(motion)
+  std::vector<TensorView<T, 3>> object_pose;  ///< per direction dL/dP^k_{t->s} (B, N, 6), not normalised
+  T* height_prior = nullptr;                  ///< dL/dp_h
+  /// If given (one per direction), stage A is left out: these get the gradients of the
+  /// intermediate frames (B, C, H, W) and depths (B, 1, H, W), for warp_backward.
+  std::vector<TensorView<T, 4>> warped_image, warped_depth;
+};
+
+/// The pair API's gradients (SynthesisInputs order).
 template <class T>
 struct ObjectiveGradients {
   std::array<TensorView<T, 4>, 2> depth;        ///< dL/dD_1, dL/dD_2 (B, 1, H, W)
@@ -51,151 +142,450 @@ struct ObjectiveGradients {
 template <class T>
 class Objective {
  public:
-  explicit Objective(Options options = {}) : opt_(options), synthesis_(options) {}
+  explicit Objective(Options options = {}, ObjectiveConfig config = {})
+      : opt_(options),
+        cfg_(std::move(config)),
+        flags_(flags_of(cfg_.variant)),
+        synthesis_(options, cfg_.scheme, {flags_.instances, flags_.forward_objects}) {
+    if (!(cfg_.input_std > 0))
+      detail::fail("Objective", "config.input_std must be > 0, got " + std::to_string(cfg_.input_std));
+  }
   const Options& options() const { return opt_; }
+  const ObjectiveConfig& config() const { return cfg_; }
   const InstanceWiseSynthesis<T>& synthesis() const { return synthesis_; }
+  /// The re-arranged instances of the last warp: "image" d B + b is image b of direction d.
+  const InstanceBatch& instances() const { return batch_; }
+  /// Whether re-arranged instance i's input pair is swapped (ObjectInputOrder::earlier_first).
+  bool swapped(Index i) const { return swapped_[static_cast<std::size_t>(i)] != 0; }
+  /// The object motions P^k_{t->s} of direction d used by the last evaluate (B, N, 6).
+  TensorView<const T, 3> object_pose(int d) const { return direction_view(pose_, d); }
 
-  /// Stage A of both directions (forward warps); `frames` must stay valid until backward returns.
-  void warp(const SynthesisInputs<T>& frames) {
-    frames_ = frames;
-    synthesis_.warp(frames);
+  /// Stage A of every direction, and the instance list.
+  void warp(const SampleInputs<T>& sample) {
+    synthesis_.warp(sample);
+    const SampleInputs<T>& in = synthesis_.inputs();
+    const Index D = cfg_.scheme.size(), B = in.image[0].size(0), N = synthesis_.instances_per_image();
+    batch_ = InstanceBatch{};
+    batch_.batch = D * B;
+    batch_.slots = N;
+    batch_.count.assign(static_cast<std::size_t>(D * B), 0);
+    swapped_.clear();
+    valid_.assign(static_cast<std::size_t>(D * B * N), 0);
+    for (Index d = 0; d < D; ++d) {
+      const WarpDirection w = cfg_.scheme.directions[static_cast<std::size_t>(d)];
+      const auto& Mt = in.masks[static_cast<std::size_t>(w.target)];
+      const auto& Mw = synthesis_.direction(static_cast<int>(d)).warped_masks;
+      for (Index b = 0; b < B; ++b)
+        for (Index k = 0; k < N; ++k) {
+          const double pt = mask_sum(Mt, b, k), pw = mask_sum(Mw.cview(), b, k);
+          if (!(pt > 0.5 && pw > 0.5)) continue;
+          valid_[static_cast<std::size_t>((d * B + b) * N + k)] = 1;
+          batch_.image.push_back(d * B + b);
+          batch_.slot.push_back(k);
+          batch_.source.push_back(k);
+          batch_.pixels.push_back(static_cast<Index>(pt + pw + 0.5));
+          ++batch_.count[static_cast<std::size_t>(d * B + b)];
+          swapped_.push_back(cfg_.object_order == ObjectInputOrder::earlier_first && w.source < w.target);
+        }
+    }
+  }
+  void warp(const SynthesisInputs<T>& pair) { warp(pair.sample()); }
+
+  /// Obj-PoseNet's input pairs (eq. 11), (total, C, H, W) each: the target image and the
+  /// intermediate frame, each normalised ((I - mean) / std) and masked by its instance mask, in
+  /// ObjectInputOrder.
+  void object_inputs(const TensorView<T, 4>& first, const TensorView<T, 4>& second) const {
+    constexpr const char* fn = "Objective::object_inputs";
+    const auto& in = synthesis_.inputs();
+    if (in.image.empty()) detail::fail(fn, "call warp() first");
+    const Index C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
+    detail::check_shape(fn, "first", first, {batch_.total(), C, H, W});
+    detail::check_shape(fn, "second", second, {batch_.total(), C, H, W});
+    const T mean = static_cast<T>(cfg_.input_mean), std = static_cast<T>(cfg_.input_std);
+    for (Index i = 0; i < batch_.total(); ++i) {
+      const auto [d, b, k] = locate(i);
+      const auto& Mt = in.masks[static_cast<std::size_t>(cfg_.scheme.directions[static_cast<std::size_t>(d)].target)];
+      const auto& It = in.image[static_cast<std::size_t>(cfg_.scheme.directions[static_cast<std::size_t>(d)].target)];
+      const auto& Dd = synthesis_.direction(d);
+      const auto& tgt = swapped(i) ? second : first;
+      const auto& fw = swapped(i) ? first : second;
+      for (Index c = 0; c < C; ++c)
+        for (Index y = 0; y < H; ++y)
+          for (Index x = 0; x < W; ++x) {
+            tgt(i, c, y, x) = (It(b, c, y, x) - mean) / std * Mt(b, k, y, x);
+            fw(i, c, y, x) = (Dd.warped_image(b, c, y, x) - mean) / std * Dd.warped_masks(b, k, y, x);
+          }
+    }
   }
 
-  /// Stage B with object_pose[d] = P^k_{t->s} (B, N, 6) of direction d, then every term.
-  ObjectiveTerms evaluate(const std::array<TensorView<const T, 3>, 2>& object_pose, T height_prior) {
-    constexpr const char* fn = "Objective::evaluate";
-    const Index B = frames_.depth[0].size(0), N = frames_.masks[0].size(1);
-    for (int d = 0; d < 2; ++d)
-      detail::check_shape(fn, d == 0 ? "object_pose[0]" : "object_pose[1]", object_pose[d], {B, N, 6});
-    object_pose_ = object_pose;
-    height_prior_ = height_prior;
-    synthesis_.reconstruct(object_pose);
-    ObjectiveTerms t;
-    for (int d = 0; d < 2; ++d) {
-      const auto& D = synthesis_.direction(d);
-      t.reconstruction += reconstruction_loss<T>(reconstruction_inputs(d), ws_, opt_);
-      t.geometric += geometric_consistency_loss<T>(D.inconsistency.cview(), D.valid_mask.cview(), ws_);
-      t.smoothness += smoothness_loss<T>(frames_.depth[d], frames_.image[d], ws_, opt_);
-      split_translation(d);
-      t.translation += translation_prior_loss<T>(translation_inputs(d), ws_, opt_);
-      t.height += 0.5 * height_loss<T>(height_inputs(d), ws_, opt_);
+  /// The backward of object_inputs to the intermediate frames (the target image is data):
+  /// g_warped_image[d] (B, C, H, W), overwritten.
+  void object_inputs_backward(const TensorView<const T, 4>& g_first, const TensorView<const T, 4>& g_second,
+                              const std::vector<TensorView<T, 4>>& g_warped_image) const {
+    constexpr const char* fn = "Objective::object_inputs_backward";
+    const auto& in = synthesis_.inputs();
+    if (in.image.empty()) detail::fail(fn, "call warp() first");
+    const Index C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
+    detail::check_optional_shape(fn, "g_first", g_first, {batch_.total(), C, H, W});
+    detail::check_optional_shape(fn, "g_second", g_second, {batch_.total(), C, H, W});
+    if (g_warped_image.size() != static_cast<std::size_t>(cfg_.scheme.size()))
+      detail::fail(fn, "expected " + std::to_string(cfg_.scheme.size()) + " g_warped_image views, got " +
+                           std::to_string(g_warped_image.size()));
+    for (const auto& g : g_warped_image) detail::zero(g);
+    const T std = static_cast<T>(cfg_.input_std);
+    for (Index i = 0; i < batch_.total(); ++i) {
+      const auto [d, b, k] = locate(i);
+      const auto& g = swapped(i) ? g_first : g_second;
+      const auto& out = g_warped_image[static_cast<std::size_t>(d)];
+      if (!g.defined() || !out.defined()) continue;
+      const auto& Mw = synthesis_.direction(d).warped_masks;
+      for (Index c = 0; c < C; ++c)
+        for (Index y = 0; y < H; ++y)
+          for (Index x = 0; x < W; ++x) out(b, c, y, x) += g(i, c, y, x) * Mw(b, k, y, x) / std;
     }
+  }
+
+  /// Stage B from Obj-PoseNet's outputs (total, 6), the motion from the first input to the second,
+  /// then every term.
+  ObjectiveTerms evaluate(const TensorView<const T, 2>& motion, T height_prior) {
+    constexpr const char* fn = "Objective::evaluate";
+    if (synthesis_.inputs().image.empty()) detail::fail(fn, "call warp() first");
+    detail::check_shape(fn, "motion", motion, {batch_.total(), 6});
+    const Index D = cfg_.scheme.size(), B = batch_.batch / std::max<Index>(D, 1), N = batch_.slots;
+    detail::resize(pose_, {D * B, N, 6});
+    detail::zero(pose_.view());
+    for (Index i = 0; i < batch_.total(); ++i) {
+      Vector6<T> p;
+      for (int j = 0; j < 6; ++j) p(j) = motion(i, j);
+      if (swapped(i)) p = pose_inverse<T>(p);
+      for (int j = 0; j < 6; ++j) pose_(batch_.image[static_cast<std::size_t>(i)], batch_.slot[static_cast<std::size_t>(i)], j) = p(j);
+    }
+    if (flags_.forward_objects)  // Fig. 7: the two motions of the same direction averaged
+      for (const auto& pr : cfg_.scheme.same_motion)
+        for (Index b = 0; b < B; ++b)
+          for (Index k = 0; k < N; ++k) {
+            if (!valid(pr[0], b, k) || !valid(pr[1], b, k)) continue;
+            for (int j = 0; j < 6; ++j) {
+              T& a = pose_(pr[0] * B + b, k, j);
+              T& c = pose_(pr[1] * B + b, k, j);
+              a = c = T(0.5) * (a + c);
+            }
+          }
+    from_motion_ = true;
+    motion_ = motion;
+    return stage_b(height_prior);
+  }
+
+  /// Stage B from the object motions P^k_{t->s} of every direction (B, N, 6) in the slot layout
+  /// (no re-arrangement, no averaging: the caller's motions are used as they are).
+  ObjectiveTerms evaluate(const std::vector<TensorView<const T, 3>>& object_pose, T height_prior) {
+    constexpr const char* fn = "Objective::evaluate";
+    if (synthesis_.inputs().image.empty()) detail::fail(fn, "call warp() first");
+    const Index D = cfg_.scheme.size(), B = batch_.batch / std::max<Index>(D, 1), N = batch_.slots;
+    if (object_pose.size() != static_cast<std::size_t>(D))
+      detail::fail(fn, "expected " + std::to_string(D) + " object poses (one per direction), got " +
+                           std::to_string(object_pose.size()));
+    detail::resize(pose_, {D * B, N, 6});
+    const Index given = flags_.instances ? N : detail::kAny;
+    for (Index d = 0; d < D; ++d) {
+      const std::string name = "object_pose[" + std::to_string(d) + "]";
+      detail::check_shape(fn, name.c_str(), object_pose[static_cast<std::size_t>(d)], {B, given, 6});
+      for (Index b = 0; b < B; ++b)
+        for (Index k = 0; k < N; ++k)
+          for (int j = 0; j < 6; ++j) pose_(d * B + b, k, j) = object_pose[static_cast<std::size_t>(d)](b, k, j);
+    }
+    from_motion_ = false;
+    return stage_b(height_prior);
+  }
+
+  /// dL/d(every input) of the last evaluate, scaled by grad_total (dLoss/dL); see ObjectiveGrads.
+  /// extra_warped_image[d], where given, is a gradient that reaches direction d's intermediate frame
+  /// through the Obj-PoseNet input (object_inputs_backward); only when stage A is run here.
+  void backward(const ObjectiveGrads<T>& g, T grad_total = T(1),
+                const std::vector<TensorView<const T, 4>>& extra_warped_image = {}) {
+    constexpr const char* fn = "Objective::backward";
+    if (synthesis_.inputs().image.empty()) detail::fail(fn, "call warp() and evaluate() first");
+    const auto& in = synthesis_.inputs();
+    const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
+    const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
+    const Index N = synthesis_.instances_per_image();
+    const LossWeights& w = opt_.weights;
+    const bool split = !g.warped_image.empty();
+    if (split && (g.warped_image.size() != D || g.warped_depth.size() != D))
+      detail::fail(fn, "expected " + std::to_string(D) + " warped_image and warped_depth gradients, got " +
+                           std::to_string(g.warped_image.size()) + " and " + std::to_string(g.warped_depth.size()));
+    // The gradients of stage A's outputs: the caller's (split) or ours.
+    std::vector<TensorView<T, 4>> gi(D), gw(D);
+    for (std::size_t d = 0; d < D; ++d) {
+      auto& G = grads_[d];
+      detail::resize(G.warped_image, {B, C, H, W});
+      detail::resize(G.warped_depth, {B, 1, H, W});
+      gi[d] = split ? g.warped_image[d] : G.warped_image.view();
+      gw[d] = split ? g.warped_depth[d] : G.warped_depth.view();
+      detail::zero(gi[d]);
+      detail::zero(gw[d]);
+    }
+    for (const auto& v : g.depth) detail::zero(v);
+    for (const auto& v : g.ego_pose) detail::zero(v);
+    // Stage B's upstream gradients: L_r, L_g per direction.
+    ReconstructionGrads<T> up;
+    up.reconstruction.resize(D);
+    up.inconsistency.resize(D);
+    up.weight.resize(D);
+    for (std::size_t d = 0; d < D; ++d) {
+      auto& G = grads_[d];
+      detail::resize(G.reconstruction, {B, C, H, W});
+      detail::resize(G.weight, {B, 1, H, W});
+      detail::resize(G.inconsistency, {B, 1, H, W});
+      reconstruction_loss_backward<T>(reconstruction_inputs(static_cast<int>(d)),
+                                      T(w.reconstruction / double(D)) * grad_total,
+                                      {{}, G.reconstruction.view(), G.weight.view()}, ws_, opt_);
+      up.reconstruction[d] = G.reconstruction.cview();
+      if (flags_.geometric) {
+        up.weight[d] = G.weight.cview();
+        const auto& S = synthesis_.direction(static_cast<int>(d));
+        geometric_consistency_loss_backward<T>(S.inconsistency.cview(), S.valid_mask.cview(),
+                                               T(w.geometric / double(D)) * grad_total, G.inconsistency.view(), ws_);
+        up.inconsistency[d] = G.inconsistency.cview();
+      }
+    }
+    // The object motions' gradients in the slot layout.
+    detail::resize(g_pose_, {static_cast<Index>(D) * B, N, 6});
+    std::vector<TensorView<T, 3>> g_obj(D);
+    for (std::size_t d = 0; d < D; ++d) g_obj[d] = direction_view(g_pose_, static_cast<int>(d));
+    synthesis_.reconstruct_backward(up, {g.depth, g.ego_pose, g_obj}, gi, gw);
+    // L_t: to the translations; to the depths only when t_p is differentiated.
+    if (translation_count_ > 0 && w.translation != 0) {
+      const bool through_depth = !opt_.translation_prior_constant;
+      for (std::size_t d = 0; d < D; ++d) {
+        auto& G = grads_[d];
+        detail::resize(G.translation, {B, N, 3});
+        detail::resize(G.target_depth, {B, 1, H, W});
+        detail::resize(G.warped_depth_t, {B, 1, H, W});
+        translation_prior_loss_backward<T>(
+            translation_inputs(static_cast<int>(d)), T(w.translation / double(translation_count_)) * grad_total,
+            {G.translation.view(), through_depth ? G.warped_depth_t.view() : TensorView<T, 4>(),
+             through_depth ? G.target_depth.view() : TensorView<T, 4>()},
+            ws_, opt_);
+        for (Index b = 0; b < B; ++b)
+          for (Index k = 0; k < N; ++k)
+            for (int j = 0; j < 3; ++j) g_obj[d](b, k, j) += G.translation(b, k, j);
+        if (through_depth) {
+          // (translation_inputs puts the intermediate frame in the "target" slots)
+          detail::add_to(gw[d], G.warped_depth_t.cview());
+          const auto t = static_cast<std::size_t>(cfg_.scheme.directions[d].target);
+          if (t < g.depth.size() && g.depth[t].defined()) detail::add_to(g.depth[t], G.target_depth.cview());
+        }
+      }
+    }
+    // L_s and L_h per frame.
+    T g_height = T(0);
+    detail::resize(frame_grad_, {B, 1, H, W});
+    for (std::size_t f = 0; f < F; ++f) {
+      const TensorView<T, 4> gd = f < g.depth.size() ? g.depth[f] : TensorView<T, 4>();
+      if (gd.defined()) {
+        smoothness_loss_backward<T>(in.depth[f], in.image[f], T(w.smoothness / double(F)) * grad_total,
+                                    frame_grad_.view(), ws_, opt_);
+        detail::add_to(gd, frame_grad_.cview());
+      }
+      if (w.height == 0 || height_counts_[f] == 0 || (!gd.defined() && g.height_prior == nullptr)) continue;
+      T gp = T(0);
+      const double share = double(height_counts_[f]) / double(height_count_);
+      height_loss_backward<T>(height_inputs(static_cast<int>(f)), T(w.height * share) * grad_total,
+                              {gd.defined() ? frame_grad_.view() : TensorView<T, 4>(), &gp}, ws_, opt_);
+      g_height += gp;
+      if (gd.defined()) detail::add_to(gd, frame_grad_.cview());
+    }
+    if (g.height_prior) *g.height_prior = g_height;
+    // Object motions: per direction, and back through the averaging and the re-arrangement.
+    for (std::size_t d = 0; d < D && d < g.object_pose.size(); ++d)
+      if (g.object_pose[d].defined())
+        for (Index b = 0; b < B; ++b)
+          for (Index k = 0; k < N; ++k)
+            for (int j = 0; j < 6; ++j) g.object_pose[d](b, k, j) = g_obj[d](b, k, j);
+    if (g.object_motion.defined()) motion_backward(g.object_motion);
+    if (split) return;
+    for (std::size_t d = 0; d < D && d < extra_warped_image.size(); ++d)
+      if (extra_warped_image[d].defined()) detail::add_to(gi[d], extra_warped_image[d]);
+    std::vector<TensorView<const T, 4>> ci(gi.begin(), gi.end()), cw(gw.begin(), gw.end());
+    synthesis_.warp_backward(ci, cw, {g.depth, g.ego_pose, {}});
+  }
+
+  /// The backward of stage A alone (after backward with ObjectiveGrads::warped_*): from the
+  /// gradients of the intermediate frames and depths to the depths and ego poses (overwritten).
+  void warp_backward(const std::vector<TensorView<const T, 4>>& g_warped_image,
+                     const std::vector<TensorView<const T, 4>>& g_warped_depth, const std::vector<TensorView<T, 4>>& depth,
+                     const std::vector<TensorView<T, 2>>& ego_pose) {
+    for (const auto& v : depth) detail::zero(v);
+    for (const auto& v : ego_pose) detail::zero(v);
+    synthesis_.warp_backward(g_warped_image, g_warped_depth, {depth, ego_pose, {}});
+  }
+
+  /// The pair API.
+  void backward(const ObjectiveGradients<T>& g, T grad_total = T(1),
+                const std::array<TensorView<const T, 4>, 2>& extra_warped_image = {}) {
+    ObjectiveGrads<T> G;
+    G.depth = {g.depth[0], g.depth[1]};
+    G.ego_pose = {g.ego_pose[1], g.ego_pose[0]};  // direction d takes P^0_{t->s}
+    G.object_pose = {g.object_pose[0], g.object_pose[1]};
+    G.height_prior = g.height_prior;
+    backward(G, grad_total, {extra_warped_image[0], extra_warped_image[1]});
+  }
+
+ private:
+  struct DirectionGrads {
+    Tensor<T, 4> reconstruction, weight, inconsistency, target_depth, warped_depth_t, warped_image, warped_depth;
+    Tensor<T, 3> translation, object_translation;
+  };
+
+  static double mask_sum(const TensorView<const T, 4>& m, Index b, Index k) {
+    double s = 0;
+    for (Index y = 0; y < m.size(2); ++y)
+      for (Index x = 0; x < m.size(3); ++x) s += double(m(b, k, y, x));
+    return s;
+  }
+  bool valid(Index d, Index b, Index k) const {
+    const Index B = batch_.batch / std::max<Index>(cfg_.scheme.size(), 1);
+    return valid_[static_cast<std::size_t>((d * B + b) * batch_.slots + k)] != 0;
+  }
+  /// (direction, image, slot) of re-arranged instance i.
+  std::array<Index, 3> locate(Index i) const {
+    const Index B = batch_.batch / std::max<Index>(cfg_.scheme.size(), 1);
+    const Index img = batch_.image[static_cast<std::size_t>(i)];
+    return {img / B, img % B, batch_.slot[static_cast<std::size_t>(i)]};
+  }
+  /// Direction d's (B, N, 6) block of a (D B, N, 6) slot-layout tensor.
+  TensorView<T, 3> direction_view(Tensor<T, 3>& t, int d) const {
+    const Index B = batch_.batch / std::max<Index>(cfg_.scheme.size(), 1), N = batch_.slots;
+    return TensorView<T, 3>(t.data() + static_cast<Index>(d) * B * N * 6, {B, N, 6});
+  }
+  TensorView<const T, 3> direction_view(const Tensor<T, 3>& t, int d) const {
+    return direction_view(const_cast<Tensor<T, 3>&>(t), d);
+  }
+
+  ObjectiveTerms stage_b(T height_prior) {
+    const auto& in = synthesis_.inputs();
+    const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
+    const Index B = in.image[0].size(0), N = synthesis_.instances_per_image();
+    height_prior_ = height_prior;
+    std::vector<TensorView<const T, 3>> poses(D);
+    for (std::size_t d = 0; d < D; ++d) poses[d] = direction_view(pose_, static_cast<int>(d));
+    synthesis_.reconstruct(poses);
+    grads_.resize(D);
+    ObjectiveTerms t;
+    translation_count_ = 0;
+    for (std::size_t d = 0; d < D; ++d) {
+      const auto& S = synthesis_.direction(static_cast<int>(d));
+      t.reconstruction += reconstruction_loss<T>(reconstruction_inputs(static_cast<int>(d)), ws_, opt_) / double(D);
+      if (flags_.geometric)
+        t.geometric += geometric_consistency_loss<T>(S.inconsistency.cview(), S.valid_mask.cview(), ws_) / double(D);
+      if (N == 0) continue;
+      auto& G = grads_[d];
+      detail::resize(G.object_translation, {B, N, 3});
+      detail::resize(count_buffer_, {B, N});
+      for (Index b = 0; b < B; ++b)
+        for (Index k = 0; k < N; ++k)
+          for (int j = 0; j < 3; ++j) G.object_translation(b, k, j) = poses[d](b, k, j);
+      t.translation += translation_prior_loss<T>(translation_inputs(static_cast<int>(d)), ws_, opt_,
+                                                 {TensorView<T, 3>(), count_buffer_.view()});
+      translation_count_ += count(count_buffer_);
+    }
+    if (translation_count_ > 0) t.translation /= double(translation_count_);
+    t.translation_instances = translation_count_;
+    height_counts_.assign(F, 0);
+    height_count_ = 0;
+    double height_sum = 0;
+    for (std::size_t f = 0; f < F; ++f) {
+      t.smoothness += smoothness_loss<T>(in.depth[f], in.image[f], ws_, opt_) / double(F);
+      if (N == 0) continue;
+      detail::resize(count_buffer_, {B, N});
+      const double l = height_loss<T>(height_inputs(static_cast<int>(f)), ws_, opt_, {count_buffer_.view(), {}});
+      height_counts_[f] = count(count_buffer_);
+      height_count_ += height_counts_[f];
+      height_sum += l * double(height_counts_[f]);
+    }
+    if (height_count_ > 0) t.height = height_sum / double(height_count_);
+    t.height_instances = height_count_;
     const LossWeights& w = opt_.weights;
     t.total = w.reconstruction * t.reconstruction + w.geometric * t.geometric + w.smoothness * t.smoothness +
               w.translation * t.translation + w.height * t.height;
     return t;
   }
 
-  /// dL/d(every input) for the last evaluate, scaled by grad_total (dLoss/dL). Overwrites `g`.
-  /// extra_warped_image[d], if given, is a gradient that reaches direction d's forward-warped image
-  /// through the Obj-PoseNet input (eq. 11).
-  void backward(const ObjectiveGradients<T>& g, T grad_total = T(1),
-                const std::array<TensorView<const T, 4>, 2>& extra_warped_image = {}) {
-    const auto sh = frames_.depth[0].shape();
-    const Index B = sh[0], H = sh[2], W = sh[3], C = frames_.image[0].size(1), N = frames_.masks[0].size(1);
-    const LossWeights& w = opt_.weights;
-    SynthesisGradOutputs<T> up;
-    for (int d = 0; d < 2; ++d) {
-      auto& G = grads_[static_cast<std::size_t>(d)];
-      resize(G.reconstruction, {B, C, H, W});
-      resize(G.weight, {B, 1, H, W});
-      resize(G.inconsistency, {B, 1, H, W});
-      resize(G.smooth_depth, {B, 1, H, W});
-      resize(G.height_depth, {B, 1, H, W});
-      resize(G.target_depth, {B, 1, H, W});
-      resize(G.warped_depth, {B, 1, H, W});
-      if (G.translation.shape() != std::array<Index, 3>{B, N, 3}) G.translation = Tensor<T, 3>({B, N, 3});
-      reconstruction_loss_backward<T>(reconstruction_inputs(d), T(w.reconstruction) * grad_total,
-                                      {{}, G.reconstruction.view(), G.weight.view()}, ws_, opt_);
-      const auto& D = synthesis_.direction(d);
-      geometric_consistency_loss_backward<T>(D.inconsistency.cview(), D.valid_mask.cview(),
-                                             T(w.geometric) * grad_total, G.inconsistency.view(), ws_);
-      up.reconstruction[d] = G.reconstruction.cview();
-      up.weight[d] = G.weight.cview();
-      up.inconsistency[d] = G.inconsistency.cview();
-      up.warped_image[d] = extra_warped_image[d];
-      // L_t: translations always; depths only when t_p is differentiated
-      split_translation(d);
-      const bool through_depth = !opt_.translation_prior_constant;
-      translation_prior_loss_backward<T>(
-          translation_inputs(d), T(w.translation) * grad_total,
-          {G.translation.view(), through_depth ? G.warped_depth.view() : TensorView<T, 4>(),
-           through_depth ? G.target_depth.view() : TensorView<T, 4>()},
-          ws_, opt_);
-      // (the roles are swapped in translation_inputs: its "target" is the forward-warped frame)
-      up.warped_depth[d] = through_depth ? G.warped_depth.cview() : TensorView<const T, 4>();
-    }
-    synthesis_.backward(up, {g.depth, g.ego_pose, g.object_pose});
-    T g_height = T(0);
-    for (int d = 0; d < 2; ++d) {
-      auto& G = grads_[static_cast<std::size_t>(d)];
-      const int t = 1 - d;
-      smoothness_loss_backward<T>(frames_.depth[d], frames_.image[d], T(w.smoothness) * grad_total,
-                                  G.smooth_depth.view(), ws_, opt_);
-      T gp = T(0);
-      height_loss_backward<T>(height_inputs(d), T(0.5 * w.height) * grad_total, {G.height_depth.view(), &gp}, ws_, opt_);
-      g_height += gp;
-      if (g.depth[d].defined()) {
-        add(g.depth[d], G.smooth_depth.cview());
-        add(g.depth[d], G.height_depth.cview());
-      }
-      if (!opt_.translation_prior_constant && g.depth[t].defined()) add(g.depth[t], G.target_depth.cview());
-      if (g.object_pose[d].defined())
+  static Index count(const Tensor<T, 2>& valid) {
+    Index n = 0;
+    for (T v : valid.storage()) n += v != T(0);
+    return n;
+  }
+
+  /// The adjoint of evaluate(motion)'s mapping, scaled per instance (§3.3) when configured.
+  void motion_backward(const TensorView<T, 2>& out) {
+    constexpr const char* fn = "Objective::backward";
+    if (!from_motion_) detail::fail(fn, "object_motion gradients need evaluate(motion) (the re-arranged batch)");
+    detail::check_shape(fn, "object_motion", out, {batch_.total(), 6});
+    const Index D = cfg_.scheme.size(), B = batch_.batch / std::max<Index>(D, 1), N = batch_.slots;
+    Tensor<T, 3> g = g_pose_;  // the averaging's adjoint: both get the mean of the two gradients
+    if (flags_.forward_objects)
+      for (const auto& pr : cfg_.scheme.same_motion)
         for (Index b = 0; b < B; ++b)
-          for (Index k = 0; k < N; ++k)
-            for (int j = 0; j < 3; ++j) g.object_pose[d](b, k, j) += G.translation(b, k, j);
+          for (Index k = 0; k < N; ++k) {
+            if (!valid(pr[0], b, k) || !valid(pr[1], b, k)) continue;
+            for (int j = 0; j < 6; ++j) {
+              const T m = T(0.5) * (g_pose_(pr[0] * B + b, k, j) + g_pose_(pr[1] * B + b, k, j));
+              g(pr[0] * B + b, k, j) = g(pr[1] * B + b, k, j) = m;
+            }
+          }
+    for (Index i = 0; i < batch_.total(); ++i) {
+      Vector6<T> gp;
+      for (int j = 0; j < 6; ++j) gp(j) = g(batch_.image[static_cast<std::size_t>(i)], batch_.slot[static_cast<std::size_t>(i)], j);
+      if (swapped(i)) {
+        Vector6<T> p;
+        for (int j = 0; j < 6; ++j) p(j) = motion_(i, j);
+        Eigen::Matrix<T, 6, 6> J;
+        pose_inverse<T>(p, J);
+        gp = (J.transpose() * gp).eval();
+      }
+      const T s = cfg_.normalise_instance_gradients ? static_cast<T>(batch_.gradient_scale(i)) : T(1);
+      for (int j = 0; j < 6; ++j) out(i, j) = s * gp(j);
     }
-    if (g.height_prior) *g.height_prior = g_height;
-  }
-
- private:
-  struct DirectionGrads {
-    Tensor<T, 4> reconstruction, weight, inconsistency, smooth_depth, height_depth, target_depth, warped_depth;
-    Tensor<T, 3> translation, object_translation;
-  };
-
-  static void resize(Tensor<T, 4>& t, const std::array<Index, 4>& shape) {
-    if (t.shape() != shape) t = Tensor<T, 4>(shape);
-  }
-  static void add(const TensorView<T, 4>& dst, const TensorView<const T, 4>& src) {
-    for (Index b = 0; b < dst.size(0); ++b)
-      for (Index c = 0; c < dst.size(1); ++c)
-        for (Index y = 0; y < dst.size(2); ++y)
-          for (Index x = 0; x < dst.size(3); ++x) dst(b, c, y, x) += src(b, c, y, x);
   }
 
   ReconstructionInputs<T> reconstruction_inputs(int d) const {
-    const auto& D = synthesis_.direction(d);
-    return {frames_.image[1 - d], D.reconstruction.cview(), D.weight.cview(), D.valid_mask.cview()};
+    const auto& S = synthesis_.direction(d);
+    const auto t = static_cast<std::size_t>(cfg_.scheme.directions[static_cast<std::size_t>(d)].target);
+    return {synthesis_.inputs().image[t], S.reconstruction.cview(),
+            flags_.geometric ? S.weight.cview() : S.valid_mask.cview(), S.valid_mask.cview()};
   }
-  /// The translations t(P^k_{t->s}) of direction d, (B, N, 3).
-  void split_translation(int d) {
-    auto& G = grads_[static_cast<std::size_t>(d)];
-    const auto& P = object_pose_[static_cast<std::size_t>(d)];
-    const std::array<Index, 3> shape{P.size(0), P.size(1), 3};
-    if (G.object_translation.shape() != shape) G.object_translation = Tensor<T, 3>(shape);
-    for (Index b = 0; b < shape[0]; ++b)
-      for (Index k = 0; k < shape[1]; ++k)
-        for (int j = 0; j < 3; ++j) G.object_translation(b, k, j) = P(b, k, j);
-  }
-  /// L_t of direction d with t_p = mean X_fw - mean X_t: the library's translation prior takes
-  /// "target minus warped", so the forward-warped frame goes in the target slots.
+  /// L_t of direction d with t_p = mean X_fw - mean X_t: the translation prior takes "target minus
+  /// warped", so the intermediate frame goes in its target slots.
   TranslationPriorInputs<T> translation_inputs(int d) const {
-    const auto& D = synthesis_.direction(d);
-    return {grads_[static_cast<std::size_t>(d)].object_translation.cview(), D.warped_depth.cview(),
-            D.warped_masks.cview(), frames_.depth[1 - d], frames_.masks[1 - d], frames_.K};
+    const auto& S = synthesis_.direction(d);
+    const auto t = static_cast<std::size_t>(cfg_.scheme.directions[static_cast<std::size_t>(d)].target);
+    return {grads_[static_cast<std::size_t>(d)].object_translation.cview(), S.warped_depth.cview(),
+            S.warped_masks.cview(), synthesis_.inputs().depth[t], synthesis_.inputs().masks[t],
+            synthesis_.inputs().K};
   }
-  HeightLossInputs<T> height_inputs(int d) const {
-    return {frames_.depth[d], frames_.masks[d], frames_.K, height_prior_};
+  HeightLossInputs<T> height_inputs(int f) const {
+    const auto& in = synthesis_.inputs();
+    return {in.depth[static_cast<std::size_t>(f)], in.masks[static_cast<std::size_t>(f)], in.K, height_prior_};
   }
 
   Options opt_;
+  ObjectiveConfig cfg_;
+  VariantFlags flags_;
   InstanceWiseSynthesis<T> synthesis_;
-  SynthesisInputs<T> frames_;
-  std::array<TensorView<const T, 3>, 2> object_pose_;
+  InstanceBatch batch_;
+  std::vector<char> swapped_, valid_;
+  Tensor<T, 3> pose_, g_pose_;
+  TensorView<const T, 2> motion_;
+  bool from_motion_ = false;
   T height_prior_ = T(0);
+  Index translation_count_ = 0, height_count_ = 0;
+  std::vector<Index> height_counts_;
+  Tensor<T, 2> count_buffer_;
+  Tensor<T, 4> frame_grad_;
   LossWorkspace<T> ws_;
-  std::array<DirectionGrads, 2> grads_;
+  std::vector<DirectionGrads> grads_;
 };
 
 }  // namespace insta_dm

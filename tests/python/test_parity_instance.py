@@ -233,7 +233,9 @@ def test_instance_batch_rearrangement(dtype):
             np.testing.assert_array_equal(o2[b, s], m2[b, k])
     assert (ib.image, ib.slot, ib.source) == (image, slot, source)
     assert ib.total == len(image) and ib.count[1] == 0 and not o1[1].any()
-    assert ib.gradient_scale(0) == pytest.approx(1 / (ib.pixels[0] * ib.total))
+    inverse = [1 / p for p in ib.pixels]  # §3.3: 1 / pixels, scaled to average 1
+    for i in range(ib.total):
+        assert ib.gradient_scale(i) == pytest.approx(inverse[i] / (sum(inverse) / ib.total))
     src = rng.normal(size=(B, Nmax, 3, 2, 2)).astype(dtype_np(dtype))
     g = insta_dm.gather_instances(ib, src)
     np.testing.assert_array_equal(g, src[image, slot])
