@@ -6,8 +6,9 @@
 //
 // What is timed: one call (or a forward and a backward call) on buffers that were allocated and
 // touched once before the timed loop, together with the backward's InverseWarpWorkspace; fresh
-// pages cost about 15 us per 4 KiB on these machines (DESIGN.md), so nothing is allocated inside the
-// loop but the per-call B-element frame vector of the kernel itself.
+// pages cost about 15 us per 4 KiB on these machines (docs/experiments.md, "Machine facts"), so
+// nothing is allocated inside the loop but the per-call B-element frame vector of the kernel
+// itself.
 //
 // Inputs are meant to look like driving: a textured image in [0, 1], a depth map of 3..50 m (a
 // ground plane below the horizon, facades above it), poses with |tz| ~ 0.5 m (half moving

@@ -12,7 +12,7 @@ another one without torch):
 Inputs are made once per size and reused; the identity pixel grid is cached like the reference's
 `pixel_coords`. Each call's outputs and autograd intermediates are allocated by torch's CPU
 allocator (glibc malloc). glibc returns large blocks to the kernel on free by default, and fresh
-pages cost ~15 us per 4 KiB here (DESIGN.md), so unless --no-malloc-tuning is given the script
+pages cost ~15 us per 4 KiB here (docs/experiments.md), so unless --no-malloc-tuning is given the script
 re-executes itself with MALLOC_MMAP_THRESHOLD_ / MALLOC_TRIM_THRESHOLD_ set so that freed blocks
 are kept and reused ("reused memory", the same footing as the C++ benchmark).
 

@@ -15,7 +15,7 @@ and insta_dm.set_num_threads(n) (the library's OpenMP loops) together.
 Memory: both sides allocate their outputs per call (numpy / torch), through glibc malloc. Unless
 --no-malloc-tuning is given the script re-executes itself with MALLOC_MMAP_THRESHOLD_ and
 MALLOC_TRIM_THRESHOLD_ raised, so that freed blocks are reused instead of returned to the kernel
-(fresh pages cost ~15 us per 4 KiB here, DESIGN.md): "reused memory", as bench_inverse_warp_torch.py.
+(fresh pages cost ~15 us per 4 KiB here, docs/experiments.md): "reused memory", as bench_inverse_warp_torch.py.
 """
 import argparse
 import os

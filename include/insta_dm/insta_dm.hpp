@@ -6,9 +6,7 @@
 // User-settable macros (define before the first include):
 //   INSTA_DM_NO_OPENMP   run every pixel loop serially even when compiled with -fopenmp.
 //
-// Conventions, fixed once (DESIGN.md): images (B, C, H, W) planar row-major; depth is Z; pose
-// vectors [tx, ty, tz, rx, ry, rz] with R = Rx Ry Rz, P_{a->b} maps camera a into camera b;
-// pixel centres at integer coordinates.
+// Conventions (layouts, poses, pixel grid, presets, derivatives, errors): docs/conventions.md.
 #pragma once
 
 #include "camera.hpp"

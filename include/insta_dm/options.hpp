@@ -1,5 +1,5 @@
 // insta_dm/options.hpp: every convention on which the paper and the authors' released code
-// ("the reference") differ, in one object (DESIGN.md, "Where the reference code differs").
+// ("the reference") differ, in one object (docs/conventions.md, "Paper vs released code").
 // Options::paper() is the default; Options::reference() reproduces the released code. Each field
 // can also be set on its own. Each field names the function that reads it.
 #pragma once
@@ -48,8 +48,9 @@ enum class PhotometricForm {
 /// pixel in M^, i.e. in the normalisers of L_r and L_g, and in L_g itself with D^diff = 1.
 enum class BackgroundValidity {
   in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
-            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets (DESIGN.md
-            ///< lists no difference of the released code here; not checked against its source)
+            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets
+            ///< (docs/conventions.md records no difference of the released code here; not checked
+            ///< against its source)
   mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
 };
 

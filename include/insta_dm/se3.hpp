@@ -1,9 +1,7 @@
 // insta_dm/se3.hpp: rigid motions as 6-vectors, the parametrisation the pose networks regress.
 //
-// Conventions (DESIGN.md, fixed once here):
-//   pose vector  xi = [tx, ty, tz, rx, ry, rz]   (translation first, Euler angles in radians)
-//   rotation     R  = Rx(rx) * Ry(ry) * Rz(rz)     (the reference code's euler2mat)
-//   a pose P_{a->b} maps a point of camera a into camera b:  X_b = R X_a + t.
+// Conventions: docs/conventions.md, "Poses" (xi = [tx, ty, tz, rx, ry, rz], R = Rx Ry Rz,
+// P_{a->b} maps camera a into camera b: X_b = R X_a + t).
 // Matrix Jacobians use vec(R), the column-major stacking of R: R(i, j) is entry i + 3 j.
 // Every function is templated on the scalar, so float, double and ceres::Jet all work.
 #pragma once

@@ -8,7 +8,7 @@
 //     s_xx = box(x^2) - mu_x^2,  s_yy = box(y^2) - mu_y^2,  s_xy = box(x y) - mu_x mu_y
 //     SSIM = n1 n2 / (d1 d2),   n1 = 2 mu_x mu_y + C1,       n2 = 2 s_xy + C2,
 //                               d1 = mu_x^2 + mu_y^2 + C1,   d2 = s_xx + s_yy + C2
-// with C1 = 0.01^2, C2 = 0.03^2 (the reference's SSIM, DESIGN.md). The map has the shape of the
+// with C1 = 0.01^2, C2 = 0.03^2 (the reference's SSIM, docs/conventions.md). The map has the shape of the
 // images, (B, C, H, W); SSIM(x, x) = 1 and SSIM is symmetric in x and y. d1 >= C1 > 0 and
 // d2 >= C2 > 0 (up to rounding of the variances), so the map and its gradient are smooth
 // everywhere.

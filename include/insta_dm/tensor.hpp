@@ -4,8 +4,7 @@
 // and strides in elements, exactly what a torch tensor (`t.data_ptr()`, `t.sizes()`,
 // `t.strides()`) or a numpy array (`a.ctypes.data`, `a.shape`, `a.strides / itemsize`) carries.
 // So the same code runs over torch, numpy and std::vector storage without copies, and a slice
-// (`x[:, 1:2]`) is just another view. Layouts are planar: images (B, C, H, W), poses (B, 6),
-// intrinsics (B, 3, 3); see DESIGN.md.
+// (`x[:, 1:2]`) is just another view. Layouts: docs/conventions.md, "Data layouts".
 #pragma once
 
 #include <array>

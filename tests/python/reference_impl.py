@@ -1,7 +1,7 @@
-"""A plain PyTorch implementation of insta_dm's formulas, written from the paper
-(paper/instance-wise-depth-and-motion.tex, section 3) and DESIGN.md, independently of the C++
-code: the parity suite compares the bindings (outputs, and the library's analytic backward) with
-these functions (outputs, and torch autograd through them).
+"""A plain PyTorch implementation of insta_dm's formulas, written from the paper ("Instance-wise
+Depth and Motion Learning from Monocular Videos", section 3) and docs/conventions.md, independently
+of the C++ code: the parity suite compares the bindings (outputs, and the library's analytic
+backward) with these functions (outputs, and torch autograd through them).
 
 Everything is a straightforward tensor program: back-projection with K^-1, rotation matrices
 built as Rx Ry Rz, projection with the Z clamp, torch's grid_sample (align_corners=True, the
@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 
 # ---------------------------------------------------------------------------------------------
-# Rotations and poses (DESIGN.md: pose [tx, ty, tz, rx, ry, rz], R = Rx(rx) Ry(ry) Rz(rz))
+# Rotations and poses (docs/conventions.md, "Poses")
 
 
 def euler2mat(angle):

@@ -168,7 +168,7 @@ def test_options_and_presets():
     paper, ref = insta_dm.options(), insta_dm.options(preset="reference")
     assert paper == insta_dm.Options().to_dict() == insta_dm.Options.paper().to_dict()
     assert ref == insta_dm.Options.reference().to_dict()
-    # DESIGN.md's table of differences
+    # docs/conventions.md, "Paper vs released code"
     assert (paper["upsample"], ref["upsample"]) == (2, 3)
     assert (paper["intrinsics"], ref["intrinsics"]) == ("exact", "reference")
     assert (paper["splat_rounding"], ref["splat_rounding"]) == ("nearest", "truncate")

@@ -214,7 +214,7 @@ def test_forward_warp_forward_and_backward(dtype, mode):
 def test_forward_warp_plane_scene(dtype, preset):
     """A synthetic scene: a plane at Z = 2 translated by (tx, ty) splats every pixel fx tx / Z columns
     and fy ty / Z rows over; the columns it leaves behind are holes. (ty != 0 keeps the sub-pixels
-    off integer rows: truncation is discontinuous there, DESIGN.md.)"""
+    off integer rows: truncation is discontinuous there, docs/conventions.md.)"""
     B, C, H, W = 1, 1, 12, 20
     fx, tx, ty, Z = 16.0, 0.205, 0.0125, 2.0  # shift (1.64, 0.1) px
     K = torch.tensor([[fx, 0, 9.5], [0, fx, 5.5], [0, 0, 1]], dtype=dtype)

@@ -1,5 +1,5 @@
 // insta_dm/detail/check.hpp: argument validation with messages that name the argument, what was
-// expected and what was given (DESIGN.md, "Errors").
+// expected and what was given (docs/conventions.md, "Errors").
 #pragma once
 
 #include <array>
