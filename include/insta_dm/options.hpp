@@ -49,8 +49,7 @@ enum class PhotometricForm {
 enum class BackgroundValidity {
   in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
             ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets
-            ///< (docs/conventions.md records no difference of the released code here; not checked
-            ///< against its source)
+            ///< (whether the released code differs here was not checked against its source)
   mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
 };
 

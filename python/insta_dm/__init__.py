@@ -1,9 +1,9 @@
 """insta_dm: the geometry and losses of "Instance-wise Depth and Motion Learning from Monocular
 Videos" (Lee, Im, Lin, Kweon) with analytic derivatives, from Python.
 
-Arrays are numpy float32 or float64 arrays in the (B, C, H, W) layout of docs/conventions.md (C-contiguous or
-any strided view: nothing is copied); the dtype of a call's first array is the call's dtype, every
-other array must have it. Outputs are new numpy arrays of that dtype.
+Arrays are numpy float32 or float64 arrays in the (B, C, H, W) layout of docs/conventions.md
+(C-contiguous or any strided view: nothing is copied); the dtype of a call's first array is the
+call's dtype, every other array must have it. Outputs are new numpy arrays of that dtype.
 
 Every function takes ``preset="paper"`` (default) or ``preset="reference"`` (the released code's
 conventions), or ``options=insta_dm.Options(...)``, plus keyword overrides of single options::
