@@ -125,6 +125,7 @@ endif()
 
 if(INSTA_DM_BUILD_TORCH_EXAMPLES)
   add_subdirectory(examples/train)
+  add_subdirectory(apps/train)
 endif()
 
 if(INSTA_DM_BUILD_BENCHMARKS)

@@ -3,7 +3,7 @@
 # inverse instance-wise warping, all five losses) on the built-in synthetic driving scenes, then
 # evaluates the depth on held-out frames.
 #   1. installs the Debian packages it needs (skipped when all are present), LibTorch included,
-#   2. configures build/ with -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON and builds build/examples/insta_dm_train,
+#   2. configures build/ with -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON and builds build/apps/insta_dm_train,
 #   3. runs it: the synthetic dataset is generated on first use into ~/.cache/insta_dm (or --cache),
 #      then a training run (default 1200 steps at 208x64, about 14 minutes on 2 cores) writes
 #      out/train/: log.csv (every loss term per step), pictures/*.png, checkpoint.pt, eval.json.
@@ -37,7 +37,7 @@ cmake --build build -j "$INSTA_DM_JOBS" --target insta_dm_train
 cmd=train
 case "${1:-}" in
   train | eval | infer | ablation | generate) cmd="$1"; shift ;;
-  -h | --help) exec "$root/build/examples/insta_dm_train" train --help ;;
+  -h | --help) exec "$root/build/apps/insta_dm_train" train --help ;;
 esac
 args=("$@")
 if [[ "$cmd" == train || "$cmd" == ablation ]]; then
@@ -47,4 +47,4 @@ if [[ "$cmd" == train || "$cmd" == ablation ]]; then
     if [[ "$cmd" == train ]]; then args=(--out out/train "${args[@]}"); else args=(--out out/ablation "${args[@]}"); fi
   fi
 fi
-exec "$root/build/examples/insta_dm_train" "$cmd" "${args[@]}"
+exec "$root/build/apps/insta_dm_train" "$cmd" "${args[@]}"

@@ -1,247 +1,165 @@
-// insta_dm_train: trains, evaluates and runs the complete method of "Instance-wise Depth and
-// Motion Learning from Monocular Videos" on the built-in synthetic data or a KITTI-VIS folder.
+// insta_dm_train_minimal: the complete method of "Instance-wise Depth and Motion Learning from
+// Monocular Videos" in a minimal LibTorch training loop, read end to end in one sitting:
+//   the data    synthetic driving scenes rendered in memory by the library (insta_dm/synthetic/),
+//               three-frame samples (t-1, t, t+1) with instance masks whose channel k is object k;
+//   the step    step.cpp: DepthNet, Ego-PoseNet, stage A, Obj-PoseNet, stage B (paper §3, Fig. 7),
+//               with L of eq. 1 computed and differentiated by the library (objective_fn.hpp);
+//   the loop    Adam (beta 0.9, 0.999, lr 1e-4; p_h at a tenth), a loss line every few steps, and
+//               the depth error of the target frames against the renderer's true depth.
+// The application around it (apps/train: checkpoints, evaluation, inference, the ablation of
+// Table 1, KITTI-VIS data, pictures, diagnostics) runs this same step.
 //
-//   insta_dm_train train                      # synthetic data, 208x64, a few minutes on 2 cores
-//   insta_dm_train train --data KITTI_VIS --size 832x256 --steps 200000
-//   insta_dm_train eval --checkpoint out/train/checkpoint.pt
-//   insta_dm_train infer --checkpoint out/train/checkpoint.pt image.png
-//   insta_dm_train ablation --steps 300       # the six configurations of the paper's Table 1
-//
-// Exit status: 0 success, 2 bad command line or data, 3 the loss became NaN (the last good
-// checkpoint is kept), 1 anything else.
+//   insta_dm_train_minimal [steps=200] [threads=2] [width=208] [height=64]
+#include <algorithm>
 #include <cstdio>
-#include <exception>
-#include <iostream>
-#include <sstream>
-#include <stdexcept>
+#include <cstdlib>
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-#include <insta_dm/parallel.hpp>
+#include <torch/torch.h>
 
-#include "api.hpp"
-#include "data.hpp"
+#include <insta_dm/options.hpp>
+#include <insta_dm/parallel.hpp>
+#include <insta_dm/synthetic/render.hpp>
+#include <insta_dm/synthetic/scene.hpp>
+
+#include "step.hpp"
 
 namespace {
 
 using namespace insta_dm;
 using namespace insta_dm::train;
+using torch::Tensor;
 
-struct Cli {
-  TrainConfig train;
-  std::string size;
-  std::string preset = "paper";
-  std::string variant = "full";
-  std::string smoothness, photometric, reconstruction_support, background_validity;
-  std::vector<double> weights;
-  int upsample = 0;
-  double ssim_gamma = -1;
-  bool no_augment = false, no_eval = false, quiet = false, no_pictures = false;
-  // eval / infer
-  std::string checkpoint, json;
-  std::vector<std::string> images;
-  std::string infer_out = ".";
-  std::vector<std::string> variants;
+/// One rendered frame: image (3, H, W), depth (1, H, W) in metres, masks (N, H, W).
+struct Frame {
+  Tensor image, depth, masks;
 };
 
-void add_data_options(CLI::App* app, Cli& c, bool with_size) {
-  DataConfig& d = c.train.data;
-  app->add_option("--data", d.data, "KITTI-VIS-layout folder (default: the built-in synthetic dataset)");
-  app->add_option("--cache", d.cache, "cache folder of the synthetic dataset (default: ~/.cache/insta_dm)");
-  if (with_size) {
-    app->add_option("--size", c.size, "network input size WxH (e.g. 208x64, 416x128, 832x256)")->default_str("208x64");
-    app->add_option("--mni", d.max_instances, "max instances per frame (largest first)")->capture_default_str();
+/// Every frame of a few synthetic scenes, and which (scene, t) start a three-frame sample.
+struct Dataset {
+  std::vector<std::vector<Frame>> scenes;
+  std::vector<Eigen::Matrix3d> K;
+  Index objects = 0;
+};
+
+Dataset render_dataset(Index scenes, Index frames, Index objects, Index width, Index height) {
+  Dataset data;
+  data.objects = objects;
+  for (Index s = 0; s < scenes; ++s) {
+    synthetic::SceneConfig config;
+    config.width = width;
+    config.height = height;
+    config.num_frames = frames;
+    config.num_objects = objects;
+    config.seed = static_cast<std::uint64_t>(s) + 1;
+    const synthetic::Scene scene = synthetic::make_scene(config);
+    std::vector<Frame> out;
+    for (Index t = 0; t < frames; ++t) {
+      Frame f{torch::empty({3, height, width}), torch::empty({1, height, width}), torch::zeros({objects, height, width})};
+      insta_dm::Tensor<std::int32_t, 2> ids({height, width});
+      synthetic::render_frame<float>(scene, t,
+                                     {TensorView<float, 3>(f.image.data_ptr<float>(), {3, height, width}),
+                                      TensorView<float, 2>(f.depth.data_ptr<float>(), {height, width}), ids.view(), {}});
+      auto m = f.masks.accessor<float, 3>();
+      for (Index y = 0; y < height; ++y)
+        for (Index x = 0; x < width; ++x)
+          if (const int id = ids(y, x); id > 0) m[id - 1][y][x] = 1.0f;  // channel k - 1 = object k
+      out.push_back(f);
+    }
+    data.scenes.push_back(out);
+    data.K.push_back(scene.K);
   }
-  app->add_option("--association", d.association, "instance association: auto, flow, ids")
-      ->check(CLI::IsMember({"auto", "flow", "ids"}))
-      ->capture_default_str();
-  app->add_option("--iou", d.iou_threshold, "IoU threshold tau of the association")->capture_default_str();
-  app->add_option("--synthetic-scenes", d.synthetic_scenes, "synthetic: number of scenes (a fifth held out)")
-      ->capture_default_str();
-  app->add_option("--synthetic-frames", d.synthetic_frames, "synthetic: frames per scene")->capture_default_str();
-  app->add_option("--synthetic-objects", d.synthetic_objects, "synthetic: dynamic objects per scene")
-      ->capture_default_str();
-  app->add_option("--synthetic-seed", d.synthetic_seed, "synthetic: dataset seed")->capture_default_str();
-  app->add_option("--synthetic-aa", d.synthetic_supersampling, "synthetic: s x s rays per pixel (anti-aliasing)")
-      ->capture_default_str();
-  app->add_option("--eval-frames", d.eval_frames, "held-out frames to evaluate (0: all)")->capture_default_str();
+  return data;
 }
 
-void add_train_options(CLI::App* app, Cli& c) {
-  TrainConfig& t = c.train;
-  add_data_options(app, c, true);
-  app->add_option("--out", t.out, "run folder (log.csv, checkpoint.pt, pictures/, eval.json)")->capture_default_str();
-  app->add_option("--variant", c.variant, "full, forward, inverse+gc, inverse, baseline+gc, baseline (Table 1)")
-      ->capture_default_str();
-  app->add_option("--preset", c.preset, "paper or reference (the released code's choices)")
-      ->check(CLI::IsMember({"paper", "reference"}))
-      ->capture_default_str();
-  app->add_option("--steps", t.steps, "total optimiser steps")->capture_default_str();
-  app->add_option("--batch-size", t.batch_size, "samples (three-frame snippets) per step")->capture_default_str();
-  app->add_option("--lr", t.lr, "Adam learning rate")->capture_default_str();
-  app->add_option("--pose-order", t.pose_order,
-                  "frame pairs the PoseNets see: temporal (earlier frame first, the reverse motion inverted) "
-                  "or both (each order regressed); the paper does not say which")
-      ->check(CLI::IsMember({"both", "temporal"}))
-      ->capture_default_str();
-  app->add_option("--pose-lr-scale", t.pose_lr_scale, "learning rate of the two PoseNets = lr x this")
-      ->capture_default_str();
-  app->add_option("--lr-decay-epochs", t.lr_decay_epochs, "halve the lr every N epochs (0: never)")->capture_default_str();
-  app->add_option("--epoch-size", t.epoch_size, "steps per epoch (0: one pass over the samples)")->capture_default_str();
-  app->add_option("--weights", c.weights, "loss weights r,g,s,t,h (default: the preset's; paper 1,0.5,0.05,0.1,0.001)")
-      ->delimiter(',')
-      ->expected(5);
-  app->add_option("--upsample", c.upsample, "alpha of the forward warp (default: the preset's)");
-  app->add_option("--ssim-gamma", c.ssim_gamma, "gamma of L_r's paper form: (1 - gamma) L1 + gamma (1 - SSIM) [0.8]");
-  app->add_option("--smoothness", c.smoothness, "L_s form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
-  app->add_option("--photometric", c.photometric, "L_r form: paper or reference")->check(CLI::IsMember({"paper", "reference"}));
-  app->add_option("--reconstruction-support", c.reconstruction_support,
-                  "pixels L_r counts: window (whole SSIM window valid; paper preset) or pixel (reference)")
-      ->check(CLI::IsMember({"window", "pixel"}));
-  app->add_option("--background-validity", c.background_validity,
-                  "M^'s background term: in_view (view-exiting pixels invalid; default) or mask (eq. 16 as printed)")
-      ->check(CLI::IsMember({"in_view", "mask"}));
-  app->add_option("--disparity", t.disparity, "DepthNet output: sigmoid or softplus")
-      ->check(CLI::IsMember({"sigmoid", "softplus"}))
-      ->capture_default_str();
-  app->add_option("--height-prior", t.height_prior_init, "initial p_h of L_h")->capture_default_str();
-  app->add_option("--seed", t.seed, "seed of the weights, the sample order and the augmentation")->capture_default_str();
-  app->add_option("--threads", t.threads, "threads (0: all cores)")->capture_default_str();
-  app->add_option("--vis-every", t.vis_every, "write a picture every N steps (0: only the last)")->capture_default_str();
-  app->add_option("--eval-every", t.eval_every, "evaluate on the held-out frames every N steps into OUT/eval_log.csv (0: never)")
-      ->capture_default_str();
-  app->add_option("--checkpoint-every", t.checkpoint_every, "write the checkpoint every N steps")->capture_default_str();
-  app->add_option("--time-limit", t.time_limit_s, "stop after this many seconds (0: none)")->capture_default_str();
-  app->add_flag("--resume", t.resume, "continue from OUT/checkpoint.pt (same next loss as without the break)");
-  app->add_flag("--no-augment", c.no_augment, "no random scale, crop and flip");
-  app->add_flag("--overfit-batch", t.overfit_batch, "debugging: train on the first batch only (the loss must fall)");
-  app->add_flag("--oracle-depth", t.oracle_depth,
-                "diagnostics: ground-truth depth instead of DepthNet's (only the pose networks learn)");
-  app->add_option("--oracle-depth-scale", t.oracle_depth_scale,
-                  "the oracle depth is the ground truth (m) x this (0.01: 1 m/frame is a translation of 0.01)")
-      ->capture_default_str();
-  app->add_flag("--supervised-depth", t.supervised_depth,
-                "diagnostics: DepthNet learns the ground-truth depth (scale-invariant log loss; no pose networks)");
-  app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");
-  app->add_flag("--no-pictures", c.no_pictures, "no PNG pictures");
-  app->add_flag("-q,--quiet", c.quiet, "no progress bar and messages");
+/// B random samples: frames (t-1, t, t+1) of random scenes; also the true depth of frame t.
+StepInput sample_batch(const Dataset& data, int64_t B, Tensor& true_depth) {
+  StepInput in;
+  std::array<std::vector<Tensor>, 3> image, masks;
+  std::vector<Tensor> K, depth;
+  for (int64_t b = 0; b < B; ++b) {
+    const auto s = static_cast<std::size_t>(torch::randint(static_cast<int64_t>(data.scenes.size()), {1}).item<int64_t>());
+    const int64_t t = 1 + torch::randint(static_cast<int64_t>(data.scenes[s].size()) - 2, {1}).item<int64_t>();
+    for (int f = 0; f < 3; ++f) {
+      const Frame& fr = data.scenes[s][static_cast<std::size_t>(t - 1 + f)];
+      image[f].push_back(fr.image);
+      masks[f].push_back(fr.masks);
+    }
+    depth.push_back(data.scenes[s][static_cast<std::size_t>(t)].depth);
+    K.push_back(torch::from_blob(const_cast<double*>(data.K[s].data()), {3, 3}, torch::kFloat64).t().to(torch::kFloat32));
+  }
+  for (int f = 0; f < 3; ++f) {
+    in.image[f] = torch::stack(image[f]);
+    in.masks[f] = torch::stack(masks[f]);
+  }
+  in.K = torch::stack(K);
+  true_depth = torch::stack(depth);
+  return in;
 }
 
-void finish_train_config(Cli& c) {
-  TrainConfig& t = c.train;
-  if (!c.size.empty()) {
-    long long w = 0, h = 0;
-    char x = 0, extra = 0;
-    std::istringstream is(c.size);
-    if (!(is >> w >> x >> h) || (x != 'x' && x != 'X') || (is >> extra) || w < 16 || h < 16)
-      throw std::invalid_argument("--size must be WxH with W, H >= 16 (e.g. 416x128), got '" + c.size + "'");
-    t.data.width = w;
-    t.data.height = h;
+/// AbsRel of the predicted depth of the target frames after per-image median scaling (the depth of
+/// a monocular method is known up to scale), over the pixels with a true depth below 80 m.
+double abs_rel(const Tensor& pred, const Tensor& truth) {
+  double sum = 0;
+  for (int64_t b = 0; b < pred.size(0); ++b) {
+    const Tensor valid = truth[b] < 80;
+    const Tensor p = pred[b].index({valid}), g = truth[b].index({valid});
+    const Tensor scaled = p * (g.median() / p.median());
+    sum += ((scaled - g).abs() / g).mean().item<double>();
   }
-  t.options = c.preset == "reference" ? Options::reference() : Options::paper();
-  if (!c.smoothness.empty())
-    t.options.smoothness = c.smoothness == "reference" ? SmoothnessForm::reference : SmoothnessForm::paper;
-  if (!c.photometric.empty())
-    t.options.photometric = c.photometric == "reference" ? PhotometricForm::reference : PhotometricForm::paper;
-  if (!c.reconstruction_support.empty())
-    t.options.reconstruction_support =
-        c.reconstruction_support == "pixel" ? ReconstructionSupport::pixel : ReconstructionSupport::window;
-  if (!c.background_validity.empty())
-    t.options.background_validity =
-        c.background_validity == "mask" ? BackgroundValidity::mask : BackgroundValidity::in_view;
-  if (c.upsample != 0) t.options.upsample = c.upsample;
-  if (c.ssim_gamma >= 0) t.options.ssim_gamma = c.ssim_gamma;
-  if (!c.weights.empty()) t.options.weights = LossWeights{c.weights[0], c.weights[1], c.weights[2], c.weights[3], c.weights[4]};
-  t.variant = parse_variant(c.variant);
-  t.data.augment = !c.no_augment;
-  t.evaluate_at_end = !c.no_eval;
-  t.write_pictures = !c.no_pictures;
-  t.progress = !c.quiet;
-  t.data.verbose = !c.quiet;
+  return sum / double(pred.size(0));
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  Cli c;
-  CLI::App app{"insta_dm_train: the complete method of Insta-DM (instance-wise depth and motion learning) in LibTorch"};
-  app.require_subcommand(1);
-  CLI::App* train_cmd = app.add_subcommand("train", "train (default: the built-in synthetic dataset, a few minutes)");
-  add_train_options(train_cmd, c);
-  CLI::App* ablation_cmd = app.add_subcommand("ablation", "train and evaluate the six configurations of Table 1");
-  add_train_options(ablation_cmd, c);
-  ablation_cmd->add_option("--variants", c.variants, "a subset, e.g. baseline+gc,full")->delimiter(',');
-  CLI::App* eval_cmd = app.add_subcommand("eval", "evaluate a checkpoint on the held-out frames");
-  add_data_options(eval_cmd, c, false);
-  eval_cmd->add_option("--checkpoint", c.checkpoint, "checkpoint.pt written by train")->required();
-  eval_cmd->add_option("--json", c.json, "also write the result as JSON here");
-  eval_cmd->add_option("--threads", c.train.threads, "threads (0: all cores)");
-  CLI::App* infer_cmd = app.add_subcommand("infer", "predict depth: writes NAME_depth.png and NAME_depth.npy");
-  infer_cmd->add_option("--checkpoint", c.checkpoint, "checkpoint.pt written by train")->required();
-  infer_cmd->add_option("images", c.images, "PNG or JPEG images")->required();
-  infer_cmd->add_option("--out", c.infer_out, "output folder")->capture_default_str();
-  infer_cmd->add_option("--threads", c.train.threads, "threads (0: all cores)");
-  CLI::App* gen_cmd = app.add_subcommand("generate", "only generate (or find) the synthetic dataset; prints its path");
-  add_data_options(gen_cmd, c, true);
-  gen_cmd->add_option("--threads", c.train.threads, "threads of the renderer (0: all cores)");
-
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    // --help and --version exit 0; any malformed command line is bad input: status 2, as below.
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  try {
-    if (train_cmd->parsed()) {
-      finish_train_config(c);
-      const TrainResult r = train_model(c.train);
-      if (r.stopped_on_nan) return 3;
-      if (r.evaluated) std::cout << format_metrics_table(r.eval);
-      std::cout << "checkpoint: " << r.checkpoint << "\nlog: " << c.train.out << "/log.csv\npictures: " << c.train.out
-                << "/pictures/\n";
-    } else if (ablation_cmd->parsed()) {
-      finish_train_config(c);
-      AblationConfig a;
-      a.base = c.train;
-      if (!c.variants.empty()) {
-        a.variants.clear();
-        for (const auto& v : c.variants) a.variants.push_back(parse_variant(v));
-      }
-      const auto rows = ablation(a);
-      std::cout << "\nAbsRel of the six configurations of Table 1 (same budget: " << c.train.steps << " steps):\n"
-                << format_ablation_table(rows) << "written: " << c.train.out << "/ablation.json\n";
-    } else if (eval_cmd->parsed()) {
-      EvalConfig e;
-      e.data = c.train.data;
-      e.checkpoint = c.checkpoint;
-      e.json = c.json;
-      e.threads = c.train.threads;
-      const EvalResult r = evaluate(e);
-      std::cout << format_metrics_table(r);
-      if (!c.json.empty()) std::cout << "written: " << c.json << "\n";
-    } else if (infer_cmd->parsed()) {
-      InferConfig ic;
-      ic.checkpoint = c.checkpoint;
-      ic.images = c.images;
-      ic.out_dir = c.infer_out;
-      ic.threads = c.train.threads;
-      for (const auto& p : infer(ic)) std::cout << "written: " << p << "\n";
-    } else if (gen_cmd->parsed()) {
-      finish_train_config(c);
-      if (!c.train.data.data.empty()) throw std::invalid_argument("generate: --data makes no sense here");
-      if (c.train.threads > 0) insta_dm::set_num_threads(c.train.threads);
-      std::cout << ensure_synthetic_dataset(c.train.data) << "\n";
-    }
-  } catch (const std::invalid_argument& e) {
-    std::cerr << "insta_dm_train: error: " << e.what() << "\n";
+  const int64_t steps = argc > 1 ? std::atoll(argv[1]) : 200;
+  const int threads = argc > 2 ? std::atoi(argv[2]) : 2;
+  const Index width = argc > 3 ? std::atoll(argv[3]) : 208, height = argc > 4 ? std::atoll(argv[4]) : 64;
+  const int64_t batch = 4;
+  if (steps < 1 || threads < 1 || width < 32 || height < 32) {
+    std::fprintf(stderr, "usage: %s [steps >= 1] [threads >= 1] [width >= 32] [height >= 32]\n", argv[0]);
     return 2;
-  } catch (const std::exception& e) {
-    std::string what = e.what();  // LibTorch errors carry a stack trace after the message
-    const std::size_t cut = what.find("\nException raised from");
-    if (cut != std::string::npos) what.resize(cut);
-    std::cerr << "insta_dm_train: " << what << "\n";
-    return 1;
   }
+  at::set_num_threads(threads);
+  insta_dm::set_num_threads(threads);
+  torch::manual_seed(0);
+
+  std::printf("rendering 4 synthetic scenes of 12 frames at %lldx%lld ...\n", static_cast<long long>(width),
+              static_cast<long long>(height));
+  const Dataset data = render_dataset(4, 12, 4, width, height);
+
+  // The paper's configuration: every loss of eq. 1 with its weights, the full method of Table 1.
+  Model model("sigmoid", 0.02);
+  TorchObjective objective(Options::paper(), step_config(Variant::full, /*temporal_pose=*/true));
+  std::vector<Tensor> networks, prior{model->height_prior};
+  for (const auto& p : model->named_parameters())
+    if (p.key() != "height_prior") networks.push_back(p.value());
+  torch::optim::Adam optimiser(
+      {torch::optim::OptimizerParamGroup(networks), torch::optim::OptimizerParamGroup(prior)},
+      torch::optim::AdamOptions(1e-4).betas({0.9, 0.999}));
+  static_cast<torch::optim::AdamOptions&>(optimiser.param_groups()[1].options()).lr(1e-5);
+
+  double first_abs_rel = 0, last_abs_rel = 0;
+  for (int64_t step = 1; step <= steps; ++step) {
+    Tensor true_depth;
+    const StepInput in = sample_batch(data, batch, true_depth);
+    optimiser.zero_grad();
+    const StepOutput out = training_step(model, objective, in, /*temporal_pose=*/true);
+    out.loss.backward();
+    optimiser.step();
+    const double err = abs_rel(out.depth.narrow(0, batch, batch).detach(), true_depth);
+    if (step == 1) first_abs_rel = err;
+    last_abs_rel = step > steps - 10 ? last_abs_rel + err / double(std::min<int64_t>(10, steps)) : last_abs_rel;
+    if (step == 1 || step % 20 == 0 || step == steps) {
+      const ObjectiveTerms& t = objective.terms();
+      std::printf("step %4lld  L %.4f  L_r %.4f  L_g %.4f  L_s %.4f  L_t %.4f  L_h %.4f  instances %lld  AbsRel %.3f\n",
+                  static_cast<long long>(step), t.total, t.reconstruction, t.geometric, t.smoothness, t.translation,
+                  t.height, static_cast<long long>(objective.instances().total()), err);
+    }
+  }
+  std::printf("AbsRel of the target frames: %.3f at the first step, %.3f over the last 10 steps\n", first_abs_rel,
+              last_abs_rel);
   return 0;
 }

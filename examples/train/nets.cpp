@@ -34,7 +34,7 @@ void init_kaiming(torch::nn::Module& m) {
 
 }  // namespace
 
-torch::Tensor normalize_image(const torch::Tensor& image) { return (image - 0.45) / 0.225; }
+torch::Tensor normalize_image(const torch::Tensor& image) { return (image - kImageMean) / kImageStd; }
 
 BasicBlockImpl::BasicBlockImpl(int64_t in, int64_t out, int64_t stride) {
   conv1 = register_module("conv1", conv(in, out, 3, stride, 1, false));

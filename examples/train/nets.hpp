@@ -8,7 +8,7 @@
 // PoseNet: seven stride-2 convolutions (16, 32, 64, 128, 256, 256, 256 channels, kernels 7, 5, 3,
 //   ...), a 1x1 convolution to 6 channels, the spatial mean, times 0.01: [tx, ty, tz, rx, ry, rz].
 //   Ego-PoseNet and Obj-PoseNet are two instances (separate weights). PoseNet(I_a, I_b) regresses
-//   P_{a->b}, the motion that maps points of camera a into camera b (DESIGN.md conventions).
+//   P_{a->b}, the motion that maps points of camera a into camera b (docs/conventions.md, "Poses").
 // DepthNet takes images in [0, 1] and normalises them ((x - 0.45) / 0.225) itself. PoseNet takes
 // normalised images multiplied by their masks (so that masked-out pixels read 0, the mean grey, as
 // in the released code, which masks normalised images).
@@ -61,7 +61,8 @@ struct PoseNetImpl : torch::nn::Module {
 };
 TORCH_MODULE(PoseNet);
 
-/// The input normalisation of every network.
+/// The input normalisation of every network: (x - kImageMean) / kImageStd.
+inline constexpr double kImageMean = 0.45, kImageStd = 0.225;
 torch::Tensor normalize_image(const torch::Tensor& image);
 
 }  // namespace insta_dm::train

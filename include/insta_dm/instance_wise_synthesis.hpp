@@ -372,6 +372,10 @@ class InstanceWiseSynthesis {
 
   // The pair API (SynthesisInputs, arrays of two), kept for its callers.
   void warp(const SynthesisInputs<T>& in) { warp(in.sample()); }
+  template <std::size_t D>  // (deduced: a braced list goes to the vector overload)
+  void reconstruct(const std::array<TensorView<const T, 3>, D>& object_pose) {
+    reconstruct(std::vector<TensorView<const T, 3>>(object_pose.begin(), object_pose.end()));
+  }
   void backward(const SynthesisGradOutputs<T>& g, const SynthesisGradInputs<T>& out) {
     backward({{g.reconstruction[0], g.reconstruction[1]}, {g.inconsistency[0], g.inconsistency[1]},
               {g.weight[0], g.weight[1]}},

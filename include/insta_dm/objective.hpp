@@ -298,6 +298,11 @@ class Objective {
     return stage_b(height_prior);
   }
 
+  template <std::size_t D>  // (deduced: a braced list goes to the vector overload)
+  ObjectiveTerms evaluate(const std::array<TensorView<const T, 3>, D>& object_pose, T height_prior) {
+    return evaluate(std::vector<TensorView<const T, 3>>(object_pose.begin(), object_pose.end()), height_prior);
+  }
+
   /// dL/d(every input) of the last evaluate, scaled by grad_total (dLoss/dL); see ObjectiveGrads.
   /// extra_warped_image[d], where given, is a gradient that reaches direction d's intermediate frame
   /// through the Obj-PoseNet input (object_inputs_backward); only when stage A is run here.

@@ -379,7 +379,13 @@ def translation_prior_loss(translation, target_depth, target_masks, warped_depth
     return torch.where(valid, err, torch.zeros_like(err)).sum()
 
 
-def height_loss(depth, masks, K, height_prior, opt):
+def translation_prior_count(target_masks, warped_masks):
+    """The number of instances L_t counts: both masks have a positive sum."""
+    B, N = target_masks.shape[:2]
+    return int(((target_masks.reshape(B, N, -1).sum(2) > 0) & (warped_masks.reshape(B, N, -1).sum(2) > 0)).sum())
+
+
+def height_loss(depth, masks, K, height_prior, opt, with_count=False):
     """L_h, eq. 25 in the reference's per-instance form: mean over valid instances of
     |D_obj^k - f_y p_h / h_k| / mean(D_b); h_k from the rows the mask spans (max row - min row,
     + 1 unless opt["pixel_height"] is the reference's "max_minus_min")."""
@@ -404,9 +410,8 @@ def height_loss(depth, masks, K, height_prior, opt):
             if not (d_obj > 0 and mean_d[b] > 0):
                 continue
             terms.append((d_obj - K[b, 1, 1] * height_prior / h).abs() / mean_d[b])
-    if not terms:
-        return depth.sum() * 0 + height_prior * 0
-    return torch.stack(terms).mean()
+    loss = torch.stack(terms).mean() if terms else depth.sum() * 0 + height_prior * 0
+    return (loss, len(terms)) if with_count else loss
 
 
 PI = math.pi

@@ -26,6 +26,7 @@ def reference_objective(s, opt, p_h, dtype, e):
     objs, K = [L["object_pose_0"], L["object_pose_1"]], hi(s["K"])
     generic = True
     terms = dict(reconstruction=0, geometric=0, smoothness=0, translation=0, height=0)
+    t_count, h_count = 0, 0
     for d in range(2):
         src, tgt = d, 1 - d
         bg = R.background_mask(masks[0], masks[1])
@@ -44,14 +45,21 @@ def reference_objective(s, opt, p_h, dtype, e):
             if k > 0 and opt["mask_rounding"] == "round":
                 sm = R.bilinear_sample(wm[:, k - 1:k], u, v, opt["padding"])
                 generic &= bool(((sm - 0.5).abs() > 1e-4).all())
-        terms["reconstruction"] = terms["reconstruction"] + R.reconstruction_loss(images[tgt], rec, weight, valid, opt)
-        terms["geometric"] = terms["geometric"] + R.geometric_consistency_loss(incons, valid)
-        terms["smoothness"] = terms["smoothness"] + R.smoothness_loss(depths[d], images[d], opt)
+        # every term a mean (objective.hpp): L_r, L_g over the two directions, L_s over the two frames,
+        # L_t and L_h over the instances they count
+        terms["reconstruction"] = terms["reconstruction"] + R.reconstruction_loss(images[tgt], rec, weight, valid, opt) / 2
+        terms["geometric"] = terms["geometric"] + R.geometric_consistency_loss(incons, valid) / 2
+        terms["smoothness"] = terms["smoothness"] + R.smoothness_loss(depths[d], images[d], opt) / 2
         # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t (objective.hpp): the forward-warped
         # frame in the "target" slots of the translation prior.
         terms["translation"] = terms["translation"] + R.translation_prior_loss(
             objs[d][..., :3], fw["depth"], wm, depths[tgt], masks[tgt], K, opt)
-        terms["height"] = terms["height"] + 0.5 * R.height_loss(depths[d], masks[d], K, p, opt)
+        t_count += R.translation_prior_count(wm, masks[tgt])
+        h, n = R.height_loss(depths[d], masks[d], K, p, opt, with_count=True)
+        terms["height"] = terms["height"] + h * n
+        h_count += n
+    terms["translation"] = terms["translation"] / max(t_count, 1)
+    terms["height"] = terms["height"] / max(h_count, 1)
     w = opt["weights"]
     total = sum(w[k] * v for k, v in terms.items())
     return terms, total, [L[k] for k in LEAVES] + [p], generic

@@ -1,31 +1,12 @@
-// Gradients of the training example's autograd wrappers (examples/train/ops.cpp): every
-// torch::autograd::Function there returns each gradient in the slot of the input it belongs to,
-// with the right value, and nothing to the inputs that have none.
-//  1. Per op and per differentiable input x: L = sum_i <w_i, output_i> with fixed random weights,
-//     L.backward(), and the directional derivative <dL/dx, dx> against the central difference
-//     L(x + dx) - L(x - dx) through the same wrapper's forward in float32, along a random direction
-//     over all elements at once (dx = h * scale * U(-1, 1), h = 1e-3). The scene is small and
-//     well-conditioned: depths smooth, monotone ramps in [3, 6] (no zero depth gradient for the L1
-//     smoothness), poses of about 0.15 px (stage A: splat targets >= 0.04 px from a rounding or
-//     truncation boundary) and 0.5 px (stage B: bilinear samples >= 0.28 px from integer positions,
-//     so neither a stencil nor a rounded instance mask switches), depth ratios away from 1 (no kink of
-//     |a - b|), L1 residuals bounded away from 0. The discrete outputs (validity, rounded masks,
-//     z-buffer winners) are required unchanged at x +- dx, so each difference sees one branch.
-//     Inputs without a gradient (images, masks, K, validity) must get an undefined grad; inputs the
-//     wrapper defines as constants (depth under a constant translation prior, a detached forward
-//     warp) a defined, zero one.
-//  2. Exact: the wrapper's gradients equal the library's backward called directly with the same
-//     upstream gradients, bitwise (pins the argument slot order of each backward).
-//
-// Measured relative errors |dL - <g, dx>| / |<g, dx>| of part 1 (GCC 12, Release, x86-64, float32
-// rounding of the outputs), against the tolerance kTolerance = 2e-2:
-//   ForwardWarpFn             depth 2e-5, pose 3e-4 (paper); depth 1e-4, pose 4e-4 (reference)
-//   InstanceReconstructionFn  source depth 7e-6, target depth 5e-4, ego pose 6e-4, warped image 1e-5,
-//                             warped depth 8e-4, object pose 2e-3 (translation-only objects: the
-//                             smallest directional derivative, 7e-4 of a 3e-3 |g|.|dx|)
-//   ReconstructionLossFn      synthesized 6e-5, weight 8e-4;  GeometricLossFn 2e-4
-//   SmoothnessLossFn          7e-5;  TranslationLossFn 2e-4;  HeightLossFn 7e-5
-// A wrong slot or a missing term gives errors of order 1. Runtime about 1 s.
+// The autograd Functions of the training example (examples/train):
+//  1. TorchObjective (objective_fn.hpp), the library's objective as three Functions (stage A, the
+//     Obj-PoseNet inputs, stage B): the gradients autograd assembles through them equal the
+//     engine's own backward called directly (Objective::backward with the Obj-PoseNet inputs'
+//     gradient), so every gradient reaches the slot of the input it belongs to. The engine's
+//     gradients themselves are checked against finite differences in tests/test_objective.cpp.
+//  2. pose_inverse and pose_compose (ops.hpp): known answers, and pose_inverse's gradient against
+//     the central difference L(x + dx) - L(x - dx) along a random direction (float32, h = 1e-3,
+//     relative tolerance kTolerance = 2e-2).
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -37,24 +18,19 @@
 #include <vector>
 
 // LibTorch first: it brings glog, whose CHECK (abort on failure) would silently replace Catch's.
+#include "objective_fn.hpp"
 #include "ops.hpp"
+#include "step.hpp"
 #undef CHECK
 
 #include <catch2/catch.hpp>
 
 using namespace insta_dm::train;
-using insta_dm::ForwardWarpInputs;
-using insta_dm::ForwardWarpWorkspace;
 using insta_dm::Index;
-using insta_dm::InstanceReconstructionInputs;
-using insta_dm::InstanceReconstructionWorkspace;
-using insta_dm::LossWorkspace;
-using insta_dm::ObjectMotion;
+using insta_dm::ObjectiveGrads;
 using insta_dm::Options;
-using insta_dm::PhotometricForm;
-using insta_dm::SmoothnessForm;
 using insta_dm::TensorView;
-using insta_dm::TranslationPriorInputs;
+using insta_dm::Variant;
 using torch::Tensor;
 
 namespace {
@@ -147,37 +123,6 @@ Tensor poses(const std::vector<std::vector<float>>& rows) {
     for (int j = 0; j < 6; ++j) p[static_cast<int64_t>(i)][j] = rows[i][static_cast<std::size_t>(j)];
   return p;
 }
-
-struct Scene {
-  Tensor K = intrinsics();
-  Tensor image_s, image_t, depth_s, depth_t, masks_s, masks_t;
-  Tensor warped_image, warped_depth, warped_masks, background;
-  // Stage A, P_{s->t}: about 0.15 px of shift (|rotation| ~ 0.009 rad at f = 14).
-  Tensor pose_st = poses({{0.004f, -0.003f, 0.005f, 0.009f, 0.0085f, 0.001f},
-                          {-0.003f, 0.004f, -0.004f, -0.0085f, -0.009f, -0.001f}});
-  // Stage B, P^0_{t->s} and P^k_{t->s}: about 0.5 px of shift.
-  Tensor ego_ts = poses({{0.004f, -0.003f, 0.005f, 0.031f, 0.030f, 0.001f},
-                         {-0.003f, 0.004f, -0.004f, -0.030f, 0.031f, -0.001f}});
-  Tensor object_ts = poses({{0.010f, 0.006f, -0.005f, -0.030f, -0.032f, 0.002f},
-                            {-0.008f, 0.005f, 0.006f, 0.032f, -0.030f, -0.002f},
-                            {0.007f, -0.006f, 0.004f, 0.031f, 0.029f, 0.001f},
-                            {-0.006f, -0.007f, -0.006f, -0.029f, -0.031f, -0.001f}})
-                         .view({B, N, 6});
-
-  explicit Scene(std::uint64_t seed) {
-    Rng rng(seed);
-    image_s = rng.tensor({B, C, H, W}, 0.1, 0.9);
-    image_t = rng.tensor({B, C, H, W}, 0.1, 0.9);
-    warped_image = rng.tensor({B, C, H, W}, 0.1, 0.9);
-    depth_t = smooth_depth(rng);
-    depth_s = depth_t * 1.25f;       // the sampled source depth is ~1.25 Z: |a - b| / (a + b) ~ 0.11
-    warped_depth = depth_t * 0.8f;   // and ~0.8 Z for the instances
-    masks_t = box_masks(0);
-    masks_s = box_masks(1);
-    warped_masks = box_masks(1);
-    background = 1.0f - torch::clamp(masks_t.sum(1, true) + warped_masks.sum(1, true), 0.0f, 1.0f);
-  }
-};
 
 // ------------------------------------------------------------------------------------------------
 // The directional finite-difference check
@@ -277,302 +222,6 @@ void check_gradients(const GradCheck& c, std::uint64_t seed) {
   }
 }
 
-/// Directions with zero mean per image: they leave mean(D_b) unchanged.
-Tensor zero_image_mean(const Tensor& v) { return v - v.mean({1, 2, 3}, true); }
-
-// ------------------------------------------------------------------------------------------------
-// The ops as functions of their inputs
-
-Op forward_warp_op(OpState& st) {
-  return [&st](const Inputs& x) {
-    const ForwardWarped r = forward_warp(st, x[0], x[1], x[2], x[3], x[4]);
-    return std::vector<Tensor>{r.image, r.depth, r.valid, r.masks, r.source_index};
-  };
-}
-
-Inputs forward_warp_inputs(const Scene& s) { return {s.image_s, s.depth_s, s.pose_st, s.K, s.masks_s}; }
-
-Op reconstruction_op(OpState& st) {
-  return [&st](const Inputs& x) {
-    const Reconstructed r = instance_reconstruction(st, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9]);
-    return std::vector<Tensor>{r.image, r.valid, r.inconsistency, r.weight, r.propagated};
-  };
-}
-
-Inputs reconstruction_inputs(const Scene& s) {
-  return {s.image_s,      s.depth_s,      s.depth_t,      s.background, s.ego_ts,
-          s.warped_image, s.warped_depth, s.warped_masks, s.object_ts,  s.K};
-}
-
-Inputs translation_inputs(const Scene& s, OpState& st) {
-  // t^k = t_p^k + an offset of 0.05 to 0.3 of random sign: |t - t_p| is away from its kink.
-  Tensor prior = torch::empty({B, N, 3});
-  const Tensor zero = torch::zeros({B, N, 3});
-  insta_dm::translation_prior_loss<float>({cview<3>(zero), cview<4>(s.depth_t), cview<4>(s.masks_t),
-                                           cview<4>(s.warped_depth), cview<4>(s.warped_masks), cview<3>(s.K)},
-                                          st.loss_ws, st.options, {view<3>(prior), {}});
-  Rng rng(91);
-  return {prior + rng.signed_tensor({B, N, 3}, 0.05, 0.3), s.depth_t, s.masks_t, s.warped_depth, s.warped_masks, s.K};
-}
-
-Op translation_op(OpState& st) {
-  return [&st](const Inputs& x) {
-    int64_t n = -1;
-    const Tensor L = translation_loss(st, x[0], x[1], x[2], x[3], x[4], x[5], &n);
-    return std::vector<Tensor>{L, torch::full({}, static_cast<float>(n))};
-  };
-}
-
-Op height_op(OpState& st) {
-  return [&st](const Inputs& x) {
-    int64_t n = -1;
-    const Tensor L = height_loss(st, x[0], x[1], x[2], x[3], &n);
-    return std::vector<Tensor>{L, torch::full({}, static_cast<float>(n))};
-  };
-}
-
-}  // namespace
-
-// ------------------------------------------------------------------------------------------------
-// 1. Central differences
-
-TEST_CASE("ForwardWarpFn: depth and pose gradients match central differences; image, K, masks get none",
-          "[ops]") {
-  const Scene s(11);
-  OpState st;
-  GradCheck c{"forward_warp, paper (splat)", forward_warp_inputs(s), forward_warp_op(st), {0, 1}, {2, 3, 4},
-              {{1, 4.0}, {2, 0.05}}, {}, {0, 3, 4}};
-  check_gradients(c, 12);
-
-  // The released code's way (inverse_resample, truncation, alpha 3), with the gradient kept: the
-  // warped image depends on depth and pose too.
-  st.options = Options::reference();
-  st.options.detach_forward_warp = false;
-  c.name = "forward_warp, reference, not detached";
-  check_gradients(c, 13);
-
-  // Detached (the released code): depth and pose get defined, zero gradients.
-  st.options = Options::reference();
-  c.name = "forward_warp, reference, detached";
-  c.grads = {};
-  c.zero = {1, 2};
-  check_gradients(c, 14);
-}
-
-TEST_CASE("InstanceReconstructionFn: every differentiable input's gradient matches central differences",
-          "[ops]") {
-  const Scene s(21);
-  OpState st;
-  GradCheck c{"instance_reconstruction, paper",
-              reconstruction_inputs(s),
-              reconstruction_op(st),
-              {0, 2, 3},
-              {1, 4},
-              {{1, 4.0}, {2, 4.0}, {4, 0.05}, {5, 1.0}, {6, 4.0}, {8, 0.05}},
-              {},
-              {0, 3, 7, 9}};
-  check_gradients(c, 22);
-  // Translation-only objects: their rotation follows the ego motion (0 gradient, no effect).
-  st.options.object_motion = ObjectMotion::translation_only;
-  c.name = "instance_reconstruction, translation-only objects";
-  check_gradients(c, 23);
-}
-
-TEST_CASE("ReconstructionLossFn, GeometricLossFn, SmoothnessLossFn match central differences", "[ops]") {
-  const Scene s(31);
-  Rng rng(32);
-  OpState st;
-  // L_r: synthesized = target + a residual of 0.05 to 0.25 of random sign (|residual| away from 0).
-  const Tensor residual = rng.signed_tensor({B, C, H, W}, 0.05, 0.25);
-  const Tensor valid = (rng.tensor({B, 1, H, W}, 0, 1) >= 0.15f).to(torch::kFloat32);
-  const Tensor weight = rng.tensor({B, 1, H, W}, 0.3, 1.0) * valid;
-  GradCheck r{"reconstruction_loss, paper",
-              {s.image_t, s.image_t + residual, weight, valid},
-              [&st](const Inputs& x) { return std::vector<Tensor>{reconstruction_loss(st, x[0], x[1], x[2], x[3])}; },
-              {0},
-              {},
-              {{1, 1.0}, {2, 1.0}},
-              {},
-              {0, 3}};
-  check_gradients(r, 33);
-  st.options.photometric = PhotometricForm::reference;
-  r.name = "reconstruction_loss, reference";
-  check_gradients(r, 34);
-
-  GradCheck g{"geometric_loss",
-              {rng.tensor({B, 1, H, W}, 0.0, 0.5), valid},
-              [&st](const Inputs& x) { return std::vector<Tensor>{geometric_loss(st, x[0], x[1])}; },
-              {0},
-              {},
-              {{0, 0.5}},
-              {},
-              {1}};
-  check_gradients(g, 35);
-
-  GradCheck sm{"smoothness_loss, paper",
-               {s.depth_t, s.image_t},
-               [&st](const Inputs& x) { return std::vector<Tensor>{smoothness_loss(st, x[0], x[1])}; },
-               {0},
-               {},
-               {{0, 4.0}},
-               {},
-               {1}};
-  check_gradients(sm, 36);
-  st.options.smoothness = SmoothnessForm::reference;
-  sm.name = "smoothness_loss, reference";
-  check_gradients(sm, 37);
-}
-
-TEST_CASE("TranslationLossFn: translation (and depth when t_p is not constant) match central differences",
-          "[ops]") {
-  const Scene s(41);
-  OpState st;
-  GradCheck c{"translation_loss, constant prior",
-              translation_inputs(s, st),
-              translation_op(st),
-              {0},
-              {1},
-              {{0, 0.3}},
-              {1, 3},
-              {2, 4, 5}};
-  {
-    torch::NoGradGuard ng;
-    CHECK(c.op(c.inputs)[1].item<float>() == float(B * N));  // every instance valid
-  }
-  check_gradients(c, 42);
-  st.options.translation_prior_constant = false;
-  c.name = "translation_loss, prior through the depths";
-  c.grads = {{0, 0.3}, {1, 4.0}, {3, 4.0}};
-  c.zero = {};
-  check_gradients(c, 43);
-}
-
-TEST_CASE("HeightLossFn: depth and height prior gradients match central differences", "[ops]") {
-  const Scene s(51);
-  OpState st;
-  // p_h = 1.5: f_y p_h / h_k is ~5.4 for the 4-row boxes (above D_obj) and ~2.7 for the 8-row ones
-  // (below): errors of both signs.
-  const Tensor p_h = torch::full({}, 1.5f);
-  st.options.height_detach_mean_depth = false;
-  GradCheck c{"height_loss, mean depth not detached",
-              {s.depth_t, s.masks_t, s.K, p_h},
-              height_op(st),
-              {0},
-              {1},
-              {{0, 4.0}, {3, 1.5}},
-              {},
-              {1, 2}};
-  {
-    torch::NoGradGuard ng;
-    CHECK(c.op(c.inputs)[1].item<float>() == float(B * N));
-  }
-  check_gradients(c, 52);
-  // Detached (the default): 1/mean(D_b) is a constant of the backward, so the depth is checked
-  // along directions that keep mean(D_b).
-  st.options.height_detach_mean_depth = true;
-  c.name = "height_loss, mean depth detached";
-  c.grads = {{0, 4.0, zero_image_mean}, {3, 1.5}};
-  check_gradients(c, 53);
-}
-
-// ------------------------------------------------------------------------------------------------
-// 2. The wrappers' gradients are the library's backward, slot for slot
-
-TEST_CASE("ForwardWarpFn's gradients are forward_warp_backward's, bitwise", "[ops]") {
-  const Scene s(61);
-  for (const bool reference : {false, true}) {
-    INFO((reference ? "reference, not detached" : "paper"));
-    OpState st;
-    if (reference) {
-      st.options = Options::reference();
-      st.options.detach_forward_warp = false;
-    }
-    Rng rng(62);
-    const Tensor w_image = rng.tensor({B, C, H, W}, -1, 1), w_depth = rng.tensor({B, 1, H, W}, -1, 1);
-    const Tensor depth = s.depth_s.clone().set_requires_grad(true), pose = s.pose_st.clone().set_requires_grad(true);
-    const ForwardWarped r = forward_warp(st, s.image_s, depth, pose, s.K, s.masks_s);
-    ((r.image * w_image).sum() + (r.depth * w_depth).sum()).backward();
-
-    Tensor warped = torch::empty({B, C, H, W}), d = torch::empty({B, 1, H, W}), valid = torch::empty({B, 1, H, W}),
-           masks = torch::empty({B, N, H, W}), idx = torch::empty({B, 1, H, W}, torch::kInt32);
-    const ForwardWarpInputs<float> in{cview<4>(s.image_s), cview<4>(s.depth_s), cview<2>(s.pose_st), cview<3>(s.K),
-                                      cview<4>(s.masks_s)};
-    const TensorView<std::int32_t, 4> iv(idx.data_ptr<std::int32_t>(), {B, 1, H, W});
-    ForwardWarpWorkspace<float> ws;
-    insta_dm::forward_warp<float>(in, {view<4>(warped), view<4>(d), view<4>(valid), view<4>(masks), iv}, ws,
-                                  st.options);
-    Tensor g_depth = torch::empty({B, 1, H, W}), g_pose = torch::empty({B, 6});
-    insta_dm::forward_warp_backward<float>(in, {view<4>(warped), view<4>(d), view<4>(valid), {}, iv},
-                                           {cview<4>(w_image), cview<4>(w_depth)},
-                                           {{}, view<4>(g_depth), view<2>(g_pose)}, ws, st.options);
-    REQUIRE(depth.grad().defined());
-    REQUIRE(pose.grad().defined());
-    CHECK(torch::equal(depth.grad(), g_depth));
-    CHECK(torch::equal(pose.grad(), g_pose));
-    CHECK(g_depth.abs().sum().item<double>() > 0);
-    CHECK(g_pose.abs().sum().item<double>() > 0);
-  }
-}
-
-TEST_CASE("InstanceReconstructionFn's gradients are instance_reconstruction_backward's, bitwise", "[ops]") {
-  const Scene s(71);
-  OpState st;
-  Rng rng(72);
-  const Tensor w_rec = rng.tensor({B, C, H, W}, -1, 1), w_inc = rng.tensor({B, 1, H, W}, -1, 1),
-               w_weight = rng.tensor({B, 1, H, W}, -1, 1);
-  Inputs x = reconstruction_inputs(s);
-  for (Tensor& t : x) t = t.detach().clone().set_requires_grad(true);
-  const Reconstructed r = instance_reconstruction(st, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9]);
-  ((r.image * w_rec).sum() + (r.inconsistency * w_inc).sum() + (r.weight * w_weight).sum()).backward();
-
-  auto d = [](const Tensor& t) { return t.detach(); };
-  const InstanceReconstructionInputs<float> in{cview<4>(d(x[0])), cview<4>(d(x[1])), cview<4>(d(x[2])),
-                                               cview<4>(d(x[3])), cview<2>(d(x[4])), cview<4>(d(x[5])),
-                                               cview<4>(d(x[6])), cview<4>(d(x[7])), cview<3>(d(x[8])),
-                                               cview<3>(d(x[9]))};
-  Tensor g_sd = torch::empty({B, 1, H, W}), g_td = torch::empty({B, 1, H, W}), g_ego = torch::empty({B, 6}),
-         g_wi = torch::empty({B, C, H, W}), g_wd = torch::empty({B, 1, H, W}), g_obj = torch::empty({B, N, 6});
-  InstanceReconstructionWorkspace ws;
-  insta_dm::instance_reconstruction_backward<float>(
-      in, {cview<4>(w_rec), cview<4>(w_inc), cview<4>(w_weight)},
-      {{}, view<4>(g_sd), view<4>(g_td), view<2>(g_ego), view<4>(g_wi), view<4>(g_wd), view<3>(g_obj)}, ws,
-      st.options);
-  const std::vector<std::pair<int, Tensor>> expected = {{1, g_sd}, {2, g_td}, {4, g_ego},
-                                                         {5, g_wi}, {6, g_wd}, {8, g_obj}};
-  for (const auto& [i, g] : expected) {
-    INFO("input " << i);
-    REQUIRE(x[static_cast<std::size_t>(i)].grad().defined());
-    CHECK(torch::equal(x[static_cast<std::size_t>(i)].grad(), g));
-    CHECK(g.abs().sum().item<double>() > 0);
-  }
-  for (int i : {0, 3, 7, 9}) {
-    INFO("input " << i);
-    CHECK_FALSE(x[static_cast<std::size_t>(i)].grad().defined());
-  }
-}
-
-TEST_CASE("TranslationLossFn's gradients are translation_prior_loss_backward's, bitwise", "[ops]") {
-  const Scene s(81);
-  OpState st;
-  st.options.translation_prior_constant = false;
-  Inputs x = translation_inputs(s, st);
-  for (Tensor& t : x) t = t.detach().clone().set_requires_grad(true);
-  const float w = 0.7f;
-  (translation_loss(st, x[0], x[1], x[2], x[3], x[4], x[5], nullptr) * w).backward();
-
-  auto d = [](const Tensor& t) { return t.detach(); };
-  const TranslationPriorInputs<float> in{cview<3>(d(x[0])), cview<4>(d(x[1])), cview<4>(d(x[2])),
-                                         cview<4>(d(x[3])), cview<4>(d(x[4])), cview<3>(d(x[5]))};
-  Tensor g_t = torch::empty({B, N, 3}), g_dt = torch::empty({B, 1, H, W}), g_dw = torch::empty({B, 1, H, W});
-  LossWorkspace<float> ws;
-  insta_dm::translation_prior_loss_backward<float>(in, w, {view<3>(g_t), view<4>(g_dt), view<4>(g_dw)}, ws,
-                                                   st.options);
-  CHECK(torch::equal(x[0].grad(), g_t));
-  CHECK(torch::equal(x[1].grad(), g_dt));
-  CHECK(torch::equal(x[3].grad(), g_dw));
-  for (int i : {2, 4, 5}) CHECK_FALSE(x[static_cast<std::size_t>(i)].grad().defined());
-}
-
 TEST_CASE("pose_inverse: known answers, the library's inverse per row, gradient by central differences", "[ops]") {
   // Known answers: a pure translation negates; a yaw a about z with t = (1, 0, 0) gives
   // t' = -R^T t = (-cos a, sin a, 0) and euler (0, 0, -a).
@@ -616,4 +265,74 @@ TEST_CASE("pose_compose: P_{b->c} o P_{a->b} per row, known answers", "[ops]") {
   CHECK(pose_compose(pose_inverse(p), p).abs().max().item<double>() < 1e-6);
   CHECK(pose_compose(p, pose_inverse(p)).abs().max().item<double>() < 1e-6);
   CHECK_THROWS(pose_compose(p, torch::zeros({3, 6})));
+}
+
+TEST_CASE("TorchObjective: the gradients through its three Functions are the engine's backward", "[ops]") {
+  Rng rng(31);
+  Options opt = Options::paper();
+  opt.translation_prior_constant = false;  // every gradient path of L_t open
+  for (const Variant v : {Variant::full, Variant::inverse_gc}) {
+    INFO(insta_dm::name_of(v));
+    const auto config = step_config(v, /*temporal_pose=*/true);
+    std::vector<Tensor> images, masks;
+    for (int f = 0; f < 3; ++f) {
+      images.push_back(rng.tensor({B, C, H, W}, 0.1, 0.9));
+      masks.push_back(box_masks(f));
+    }
+    const Tensor K = intrinsics();
+    const Tensor depth0 = torch::cat({smooth_depth(rng), smooth_depth(rng), smooth_depth(rng)});
+    const Tensor ego0 = rng.signed_tensor({4, B, 6}, 0.002, 0.02);
+    const Tensor ph0 = torch::full({}, 1.3f);
+
+    // Through the Functions, with an upstream gradient G1, G2 on the Obj-PoseNet inputs.
+    TorchObjective fn(opt, config);
+    const Tensor depth = depth0.clone().set_requires_grad(true), ego = ego0.clone().set_requires_grad(true);
+    const Tensor ph = ph0.clone().set_requires_grad(true);
+    const TorchObjective::Warped w = fn.warp(images, masks, K, depth, ego);
+    const Index total = fn.instances().total();
+    REQUIRE(total > 0);
+    const auto [first, second] = fn.object_inputs(w);
+    const Tensor motion = rng.signed_tensor({total, 6}, 0.002, 0.02).set_requires_grad(true);
+    const Tensor G1 = rng.tensor({total, C, H, W}, -0.1, 0.1), G2 = rng.tensor({total, C, H, W}, -0.1, 0.1);
+    const Tensor L = fn.evaluate(depth, ego, w, motion, ph) + (first * G1).sum() + (second * G2).sum();
+    L.backward();
+
+    // The engine directly.
+    insta_dm::Objective<float> e(opt, config);
+    insta_dm::SampleInputs<float> in;
+    for (int f = 0; f < 3; ++f) {
+      in.image.push_back(cview<4>(images[static_cast<std::size_t>(f)]));
+      in.masks.push_back(cview<4>(masks[static_cast<std::size_t>(f)]));
+      in.depth.push_back(TensorView<const float, 4>(depth0.data_ptr<float>() + f * B * H * W, {B, 1, H, W}));
+    }
+    for (int d = 0; d < 4; ++d) in.ego_pose.push_back(TensorView<const float, 2>(ego0.data_ptr<float>() + d * B * 6, {B, 6}));
+    in.K = cview<3>(K);
+    e.warp(in);
+    const Tensor m = motion.detach().contiguous();
+    const auto terms = e.evaluate(cview<2>(m), 1.3f);
+    CHECK(terms.total == Approx(fn.terms().total));
+    std::vector<Tensor> extra(4, torch::empty({B, C, H, W}));
+    std::vector<TensorView<float, 4>> extra_v;
+    for (auto& t : extra) extra_v.push_back(view<4>(t));
+    e.object_inputs_backward(cview<4>(G1), cview<4>(G2), extra_v);
+    Tensor g_depth = torch::empty({3 * B, 1, H, W}), g_ego = torch::empty({4, B, 6}), g_motion = torch::empty({total, 6});
+    float g_ph = 0;
+    ObjectiveGrads<float> g;
+    for (int f = 0; f < 3; ++f) g.depth.push_back(TensorView<float, 4>(g_depth.data_ptr<float>() + f * B * H * W, {B, 1, H, W}));
+    for (int d = 0; d < 4; ++d) g.ego_pose.push_back(TensorView<float, 2>(g_ego.data_ptr<float>() + d * B * 6, {B, 6}));
+    g.object_motion = view<2>(g_motion);
+    g.height_prior = &g_ph;
+    e.backward(g, 1.0f, {cview<4>(extra[0]), cview<4>(extra[1]), cview<4>(extra[2]), cview<4>(extra[3])});
+
+    const auto close = [](const Tensor& a, const Tensor& b) {
+      const double scale = std::max(1e-6, b.abs().max().item<double>());
+      return (a - b).abs().max().item<double>() / scale;
+    };
+    REQUIRE(depth.grad().defined());
+    CHECK(g_depth.abs().max().item<double>() > 0);
+    CHECK(close(depth.grad(), g_depth) < 1e-5);
+    CHECK(close(ego.grad(), g_ego) < 1e-5);
+    CHECK(close(motion.grad(), g_motion) < 1e-6);
+    CHECK(ph.grad().item<float>() == Approx(g_ph).epsilon(1e-6));
+  }
 }

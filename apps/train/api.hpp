@@ -1,9 +1,9 @@
-// examples/train/api.hpp: the training example's programmatic interface, free of LibTorch headers.
+// apps/train/api.hpp: the training application's programmatic interface, free of LibTorch headers.
 //
 // insta_dm_train (main.cpp) parses its command line into these structs and calls these functions;
 // the tests (tests/train/) call them directly. Everything that needs LibTorch lives in the
-// library insta_dm_train_lib (nets.cpp, ops.cpp, trainer.cpp), so that only those translation
-// units pay LibTorch's compile time.
+// libraries insta_dm_train_core (examples/train: the networks and the training step) and
+// insta_dm_train_lib (trainer.cpp), so that only those translation units pay LibTorch's compile time.
 #pragma once
 
 #include <cmath>
@@ -11,36 +11,20 @@
 #include <string>
 #include <vector>
 
+#include <insta_dm/objective.hpp>
 #include <insta_dm/options.hpp>
 
 #include "metrics.hpp"
 
 namespace insta_dm::train {
 
-/// The six configurations of the paper's Table 1 (instance knowledge, geometric consistency,
-/// object warping).
-enum class Variant {
-  baseline,     ///< no instances, no L_g: SC-SfMLearner without its geometric consistency
-  baseline_gc,  ///< no instances, L_g: SC-SfMLearner
-  inverse,      ///< instances, objects inverse-warped with their own motion, no L_g
-  inverse_gc,   ///< the same with L_g
-  forward,      ///< instances, objects forward-warped to the intermediate frame, no L_g
-  full,         ///< the complete method: forward warping of objects and L_g
-};
-
-struct VariantFlags {
-  bool instances;        ///< instance masks used (background-masked Ego-PoseNet input, Obj-PoseNet)
-  bool geometric;        ///< L_g and the (1 - D^diff) weight of V
-  bool forward_objects;  ///< objects through the forward-warped intermediate frame (else inverse)
-};
-
-VariantFlags flags_of(Variant v);
-/// "baseline", "baseline+gc", "inverse", "inverse+gc", "forward", "full".
-const char* name_of(Variant v);
-/// The inverse of name_of; std::invalid_argument naming the accepted values otherwise.
-Variant parse_variant(const std::string& name);
-/// All six, in the order of Table 1.
-std::vector<Variant> all_variants();
+// The six configurations of the paper's Table 1 are the library's (insta_dm/objective.hpp).
+using insta_dm::all_variants;
+using insta_dm::flags_of;
+using insta_dm::name_of;
+using insta_dm::parse_variant;
+using insta_dm::Variant;
+using insta_dm::VariantFlags;
 
 /// Where the frames come from and how they are prepared.
 struct DataConfig {

@@ -1,23 +1,8 @@
-// examples/train/trainer.cpp: the training loop of the complete method (paper §3, §4.1), its
-// checkpoints, evaluation, inference and the Table 1 ablation. See api.hpp for the interface and
-// README.md in this folder for a tour.
-//
-// One step on a batch of three-frame samples (t-1, t, t+1), Fig. 7 of the paper:
-//   1. DepthNet on the three frames: D_{t-1}, D_t, D_{t+1}.
-//   2. Ego-PoseNet on the background-masked pairs (eq. 7, 8), both orders: P^0_{t->r}, P^0_{r->t}
-//      for r = t-1, t+1.
-//   3. Four directions s -> t: (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1). For each, stage A:
-//      the forward warp of I_s, D_s, M_s with P^0_{s->t} (eq. 9, 10), the intermediate frame.
-//   4. Obj-PoseNet on the instance pairs (M^k_t I_t, M^{fw,k} I^fw) of all four directions at once:
-//      the instance-wise mini-batch re-arrangement (only instances present in both images, in one
-//      batch of sum_b n_b instances), scattered back to (B, N, 6) per direction. Motions of the same
-//      temporal direction are averaged (Fig. 7): (t -> t-1 of the intermediate frame from t-1 with
-//      t+1 -> t of the one from t) and (t-1 -> t with t -> t+1).
-//   5. Stage B per direction (eq. 12-20): reconstruction, valid mask, D^diff, V.
-//   6. Loss (eq. 1): L_r and L_g averaged over the four directions, L_s over the three frames, L_t
-//      over the valid instances of all directions, L_h over the valid instances of the three frames.
-// Every differentiable library operation runs through ops.hpp's autograd functions; the pose and
-// depth networks get their gradients through the library's analytic backward passes.
+// apps/train/trainer.cpp: the training application of the complete method (paper §3, §4.1): the
+// loop around examples/train's training step (step.hpp: the three-frame cyclic scheme of Fig. 7 on
+// the library's objective, insta_dm/objective.hpp), its checkpoints, CSV logs, pictures,
+// evaluation, inference and the Table 1 ablation. See api.hpp for the interface and README.md in
+// this folder for a tour.
 // Where the data has ground-truth poses (the synthetic data), every step also compares the
 // predicted translations with the true ones (check_motion, StepLog's *_motion_* columns).
 #include <algorithm>
@@ -45,71 +30,18 @@
 #include "data.hpp"
 #include "nets.hpp"
 #include "ops.hpp"
+#include "step.hpp"
 
 namespace insta_dm::train {
 
 namespace fs = std::filesystem;
 using torch::Tensor;
 
-// ------------------------------------------------------------------------------------------------
-// Variants
-
-VariantFlags flags_of(Variant v) {
-  switch (v) {
-    case Variant::baseline: return {false, false, false};
-    case Variant::baseline_gc: return {false, true, false};
-    case Variant::inverse: return {true, false, false};
-    case Variant::inverse_gc: return {true, true, false};
-    case Variant::forward: return {true, false, true};
-    case Variant::full: return {true, true, true};
-  }
-  return {true, true, true};
-}
-
-const char* name_of(Variant v) {
-  switch (v) {
-    case Variant::baseline: return "baseline";
-    case Variant::baseline_gc: return "baseline+gc";
-    case Variant::inverse: return "inverse";
-    case Variant::inverse_gc: return "inverse+gc";
-    case Variant::forward: return "forward";
-    case Variant::full: return "full";
-  }
-  return "full";
-}
-
-std::vector<Variant> all_variants() {
-  return {Variant::baseline, Variant::baseline_gc, Variant::inverse, Variant::inverse_gc, Variant::forward, Variant::full};
-}
-
-Variant parse_variant(const std::string& name) {
-  for (Variant v : all_variants())
-    if (name == name_of(v)) return v;
-  throw std::invalid_argument("unknown variant '" + name +
-                              "': expected one of baseline, baseline+gc, inverse, inverse+gc, forward, full");
-}
-
 namespace {
 
-// ------------------------------------------------------------------------------------------------
-// The model: the three networks and the learnable height prior, one module so that one archive
-// holds every parameter and buffer.
-
-struct ModelImpl : torch::nn::Module {
-  ModelImpl(const std::string& disparity, double height_prior_init) {
-    depth = register_module("depth_net", DepthNet(disparity));
-    ego = register_module("ego_pose_net", PoseNet());
-    obj = register_module("obj_pose_net", PoseNet());
-    height_prior = register_parameter("height_prior", torch::full({}, static_cast<float>(height_prior_init)));
-  }
-  DepthNet depth{nullptr};
-  PoseNet ego{nullptr}, obj{nullptr};
-  Tensor height_prior;
-};
-TORCH_MODULE(Model);
-
 /// Freed memory stays in the heap for the next step instead of going back to the kernel: touching
-/// fresh pages costs ~15 us per 4 KiB here (DESIGN.md), which made up a third of a step.
+/// fresh pages costs ~15 us per 4 KiB here (docs/experiments.md, "Machine facts"), which made up a
+/// third of a step.
 void keep_freed_memory() {
   static const bool done = [] {
     mallopt(M_MMAP_THRESHOLD, 32 << 20);  // the largest value glibc accepts
@@ -292,189 +224,69 @@ StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
   return r;
 }
 
-// oracle_scale multiplies the ground-truth depth when the batch carries it (--oracle-depth).
-// temporal_pose: TrainConfig::pose_order "temporal".
-StepResult run_step(Model& model, OpState& ops, const BatchTensors& bt, const VariantFlags& flags, bool pictures,
-                    double oracle_scale, bool temporal_pose) {
-  const Options& opt = ops.options;
-  const auto& I = bt.image;
-  const auto& M = bt.masks;
-  const Tensor& K = bt.K;
-  const int64_t B = I[0].size(0), H = I[0].size(2), W = I[0].size(3), N = M[0].size(1);
-  const bool inst = flags.instances && N > 0;
+/// Image b of a (B, C, H, W) buffer of the library's engine, as a (C, H, W) tensor (a copy).
+Tensor engine_image(const insta_dm::Tensor<float, 4>& t, int64_t b) {
+  const auto s = t.shape();
+  return torch::from_blob(const_cast<float*>(t.data()) + b * s[1] * s[2] * s[3], {s[1], s[2], s[3]}).clone();
+}
+
+// The step of examples/train (training_step) on the library's objective, and what the application
+// logs of it. oracle_scale multiplies the ground-truth depth when the batch carries it
+// (--oracle-depth). temporal_pose: TrainConfig::pose_order "temporal".
+StepResult run_step(Model& model, TorchObjective& objective, const BatchTensors& bt, bool pictures, double oracle_scale,
+                    bool temporal_pose) {
+  const int64_t B = bt.image[0].size(0);
+  StepInput in{bt.image, bt.masks, bt.K, Tensor()};
+  if (bt.depth[0].defined()) in.depth = oracle_scale * torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]});
+  const StepOutput s = training_step(model, objective, in, temporal_pose);
+  const ObjectiveTerms& t = objective.terms();
   StepResult r;
-
-  // 1. Depth of the three frames in one batch (or the ground truth: --oracle-depth).
-  const Tensor D = bt.depth[0].defined()
-                       ? oracle_scale * torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]})
-                                         : model->depth->forward(torch::cat({I[0], I[1], I[2]}));
-  std::array<Tensor, 3> depth = {D.narrow(0, 0, B), D.narrow(0, B, B), D.narrow(0, 2 * B, B)};
-
-  // 2. Ego-motion of both pairs in both orders, one batch: P[f][g] = P^0_{f->g}.
-  std::array<Tensor, 3> norm = {normalize_image(I[0]), normalize_image(I[1]), normalize_image(I[2])};
-  std::array<Tensor, 2> bg;  // pair p: (r = 0 or 2, t = 1)
-  for (int p = 0; p < 2; ++p) bg[p] = inst ? background_mask(M[2 * p], M[1]) : torch::ones({B, 1, H, W});
-  Tensor P[3][3];
-  Tensor ego_all;
-  if (temporal_pose) {
-    // Only the pairs in temporal order, (t-1, t) and (t, t+1); the other order is the inverse motion.
-    ego_all = model->ego->forward(torch::cat({norm[0] * bg[0], norm[1] * bg[1]}),
-                                  torch::cat({norm[1] * bg[0], norm[2] * bg[1]}));
-    P[0][1] = ego_all.narrow(0, 0, B);
-    P[1][2] = ego_all.narrow(0, B, B);
-    P[1][0] = pose_inverse(P[0][1]);
-    P[2][1] = pose_inverse(P[1][2]);
-  } else {
-    std::vector<Tensor> ego_a, ego_b;
-    for (int p = 0; p < 2; ++p) {
-      const Tensor t = norm[1] * bg[p], rr = norm[2 * p] * bg[p];
-      ego_a.insert(ego_a.end(), {t, rr});
-      ego_b.insert(ego_b.end(), {rr, t});
-    }
-    ego_all = model->ego->forward(torch::cat(ego_a), torch::cat(ego_b));
-    P[1][0] = ego_all.narrow(0, 0, B);
-    P[0][1] = ego_all.narrow(0, B, B);
-    P[1][2] = ego_all.narrow(0, 2 * B, B);
-    P[2][1] = ego_all.narrow(0, 3 * B, B);
-  }
-
-  // 3. Stage A and the Obj-PoseNet inputs of the four directions.
-  std::array<Tensor, 4> w_image, w_depth, w_masks, obj_valid, obj_pose;
-  // Obj-PoseNet inputs (a, b) per direction: (M^k_t I_t, M^{fw,k} I^fw), or with temporal_pose and
-  // an intermediate frame earlier than the target (s < t), the swapped pair, whose motion is inverted.
-  std::vector<Tensor> obj_a, obj_b, obj_swapped;
-  for (int d = 0; d < 4; ++d) {
-    const int s = kDirections[d][0], t = kDirections[d][1];
-    if (inst && flags.forward_objects) {
-      const ForwardWarped fw = forward_warp(ops, I[s], depth[s], P[s][t], K, M[s]);
-      w_image[d] = fw.image;
-      w_depth[d] = fw.depth;
-      w_masks[d] = fw.masks;
-    } else {
-      w_image[d] = I[s];
-      w_depth[d] = depth[s];
-      w_masks[d] = M[s];
-    }
-    obj_pose[d] = torch::zeros({B, N, 6});
-    if (!inst) continue;
-    obj_valid[d] = (M[t].sum({2, 3}) > 0.5).logical_and(w_masks[d].sum({2, 3}) > 0.5);  // (B, N)
-    const Tensor tgt = norm[t].unsqueeze(1) * M[t].unsqueeze(2);                          // (B, N, 3, H, W)
-    const Tensor src = normalize_image(w_image[d]).unsqueeze(1) * w_masks[d].unsqueeze(2);
-    const bool swap = temporal_pose && s < t;
-    obj_a.push_back((swap ? src : tgt).index({obj_valid[d]}));
-    obj_b.push_back((swap ? tgt : src).index({obj_valid[d]}));
-    obj_swapped.push_back(torch::full({obj_a.back().size(0), 1}, swap, torch::kBool));
-  }
-
-  // 4. The instance-wise mini-batch re-arrangement: every valid instance of every direction in one
-  //    Obj-PoseNet batch, then back to (B, N, 6) per direction.
-  if (inst) {
-    const Tensor all_a = torch::cat(obj_a), all_b = torch::cat(obj_b);
-    r.obj_instances = all_a.size(0);
-    if (r.obj_instances > 0) {
-      Tensor net = model->obj->forward(all_a, all_b);
-      // §3.3: each instance's gradient is normalised by its pixel count (and the number of
-      // instances): weights 1 / pixels_i, scaled to mean 1 so that the step size does not change.
-      {
-        std::vector<Tensor> pixels;
-        for (int d = 0; d < 4; ++d)
-          if (obj_a[static_cast<std::size_t>(d)].size(0) > 0)
-            pixels.push_back((M[kDirections[d][1]].sum({2, 3}) + w_masks[d].sum({2, 3})).index({obj_valid[d]}));
-        const Tensor inv = 1.0 / torch::cat(pixels).clamp_min(1.0).detach();
-        const Tensor scale = (inv / inv.mean()).unsqueeze(1);
-        net.register_hook([scale](Tensor g) { return g * scale; });
-      }
-      const Tensor pred = temporal_pose ? torch::where(torch::cat(obj_swapped), pose_inverse(net), net)
-                                        : net;  // P^k_{t->fw}
-      r.obj_t = pred.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
-      int64_t at = 0;
-      for (int d = 0; d < 4; ++d) {
-        const int64_t n = obj_a[static_cast<std::size_t>(d)].size(0);
-        if (n > 0) obj_pose[d] = torch::zeros({B, N, 6}).index_put({obj_valid[d]}, pred.narrow(0, at, n));
-        at += n;
-      }
-      if (flags.forward_objects) {
-        // Same temporal direction: (0: t -> t-1, 3: t+1 -> t) and (1: t-1 -> t, 2: t -> t+1).
-        for (const auto& pr : {std::array<int, 2>{0, 3}, std::array<int, 2>{1, 2}}) {
-          const Tensor both = obj_valid[pr[0]].logical_and(obj_valid[pr[1]]).unsqueeze(-1);
-          const Tensor avg = 0.5 * (obj_pose[pr[0]] + obj_pose[pr[1]]);
-          obj_pose[pr[0]] = torch::where(both, avg, obj_pose[pr[0]]);
-          obj_pose[pr[1]] = torch::where(both, avg, obj_pose[pr[1]]);
-        }
-      }
-    }
-  }
-
-  {
-    std::array<Tensor, 4> ego, ego_st;
-    for (int d = 0; d < 4; ++d) {
-      ego[d] = P[kDirections[d][1]][kDirections[d][0]];
-      ego_st[d] = P[kDirections[d][0]][kDirections[d][1]];
-    }
-    r.motion = check_motion(bt, ego, obj_pose, obj_valid, flags.forward_objects ? nullptr : &ego_st);
-  }
-
-  // 5-6. Stage B and the losses.
-  const LossWeights& w = opt.weights;
-  Tensor L_r = torch::zeros({}), L_g = torch::zeros({}), L_t = torch::zeros({}), L_s = torch::zeros({}),
-         L_h = torch::zeros({});
-  int64_t t_count = 0;
-  for (int d = 0; d < 4; ++d) {
-    const int s = kDirections[d][0], t = kDirections[d][1];
-    const Tensor& bgd = bg[s == 1 ? (t == 0 ? 0 : 1) : (s == 0 ? 0 : 1)];
-    const Reconstructed rec = instance_reconstruction(ops, I[s], depth[s], depth[t], bgd, P[t][s], w_image[d],
-                                                      w_depth[d], w_masks[d], obj_pose[d], K);
-    const Tensor weight = flags.geometric ? rec.weight : rec.valid;
-    r.valid_fraction += rec.valid.clamp(0, 1).mean().item<double>() / 4.0;
-    L_r = L_r + reconstruction_loss(ops, I[t], rec.image, weight, rec.valid);
-    if (flags.geometric && w.geometric != 0) L_g = L_g + geometric_loss(ops, rec.inconsistency, rec.valid);
-    if (inst && w.translation != 0) {
-      int64_t n = 0;
-      // t^k of eq. 24 is the translation of the object's motion from the intermediate frame to the
-      // target, t_p = mean X_t - mean X_fw: for the inverse-warp pose P^k_{t->fw} that is -t.
-      const Tensor translation = -obj_pose[d].narrow(2, 0, 3);
-      L_t = L_t + translation_loss(ops, translation, depth[t], M[t], w_depth[d], w_masks[d], K, &n);
-      t_count += n;
-    }
-    if (pictures && d == 0) {
-      r.reconstruction = rec.image[0].detach();
-      r.ego_only = inverse_warp_image(ops, I[s], depth[t], P[t][s], K)[0];
-      r.intermediate = w_image[d][0].detach();
-      r.propagated = rec.propagated[0].detach();
-      r.valid = rec.valid[0].detach();
-      r.weight = rec.weight[0].detach();
-    }
-  }
-  L_r = L_r / 4.0;
-  L_g = L_g / 4.0;
-  if (t_count > 0) L_t = L_t / static_cast<double>(t_count);
-  for (int f = 0; f < 3; ++f) L_s = L_s + smoothness_loss(ops, depth[f], I[f]) / 3.0;
-  if (inst && w.height != 0) {
-    std::array<Tensor, 3> terms;
-    std::array<int64_t, 3> counts{};
-    int64_t total = 0;
-    for (int f = 0; f < 3; ++f) {
-      terms[f] = height_loss(ops, depth[f], M[f], K, model->height_prior, &counts[f]);
-      total += counts[f];
-    }
-    for (int f = 0; f < 3; ++f)
-      if (counts[f] > 0) L_h = L_h + terms[f] * (static_cast<double>(counts[f]) / static_cast<double>(total));
-  }
-  r.ego_t = ego_all.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
+  r.loss = s.loss;
+  r.rec = t.reconstruction;
+  r.geo = t.geometric;
+  r.smooth = t.smoothness;
+  r.trans = t.translation;
+  r.height = t.height;
+  r.obj_instances = objective.instances().total();
+  if (r.obj_instances > 0) r.obj_t = s.obj_net.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
+  r.ego_t = s.ego_net.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
+  const auto& P = s.pose;
   // The camera looks along +z: moving forward from a to b, P_{a->b} has t_z < 0.
   r.ego_forward = ((P[1][0].select(1, 2) + P[2][1].select(1, 2) - P[0][1].select(1, 2) - P[1][2].select(1, 2)) / 4.0)
                       .mean()
                       .item<double>();
-  r.mean_depth = depth[1].mean().item<double>();
-  r.loss = w.reconstruction * L_r + w.geometric * L_g + w.smoothness * L_s + w.translation * L_t + w.height * L_h;
-  r.rec = L_r.item<double>();
-  r.geo = L_g.item<double>();
-  r.smooth = L_s.item<double>();
-  r.trans = L_t.item<double>();
-  r.height = L_h.item<double>();
-  if (pictures)
-    for (int f = 0; f < 3; ++f) r.depth[f] = depth[f][0][0].detach();
-  if (pictures) r.target_masks = M[1][0];
+  r.mean_depth = s.depth.narrow(0, B, B).mean().item<double>();
+  const auto& scheme = objective.engine.config().scheme;
+  for (int d = 0; d < 4; ++d) {
+    const auto& v = objective.engine.synthesis().direction(d).valid_mask;
+    double sum = 0;
+    for (float x : v.storage()) sum += std::clamp(double(x), 0.0, 1.0);
+    r.valid_fraction += sum / double(v.numel()) / 4.0;
+  }
+  {
+    const bool inst = flags_of(objective.engine.config().variant).instances && bt.masks[0].size(1) > 0;
+    const Tensor op = objective.object_pose(), valid = objective.instance_valid();
+    std::array<Tensor, 4> ego, ego_st, obj, obj_valid;
+    for (int d = 0; d < 4; ++d) {
+      ego[d] = s.ego[d];
+      ego_st[d] = s.ego[scheme.reverse(d)];  // P^0_{s->t}
+      obj[d] = op[d];
+      if (inst) obj_valid[d] = valid[d];
+    }
+    r.motion = check_motion(bt, ego, obj, obj_valid,
+                            flags_of(objective.engine.config().variant).forward_objects ? nullptr : &ego_st);
+  }
+  if (pictures) {
+    const auto& D0 = objective.engine.synthesis().direction(0);  // direction t-1 -> t
+    for (int f = 0; f < 3; ++f) r.depth[f] = s.depth[f * B][0].detach();
+    r.reconstruction = engine_image(D0.reconstruction, 0);
+    r.ego_only = inverse_warp_image(objective.engine.options(), bt.image[0], s.depth.narrow(0, B, B), P[1][0], bt.K)[0];
+    r.intermediate = engine_image(D0.warped_image, 0);
+    r.propagated = engine_image(D0.propagated_masks, 0);
+    r.valid = engine_image(D0.valid_mask, 0);
+    r.weight = engine_image(D0.weight, 0);
+    r.target_masks = bt.masks[1][0];
+  }
   return r;
 }
 
@@ -808,8 +620,7 @@ TrainResult train_model(const TrainConfig& config) {
     }
   }
 
-  OpState ops;
-  ops.options = config.options;
+  TorchObjective objective(config.options, step_config(config.variant, config.pose_order == "temporal"));
   const int64_t B = config.batch_size;
   const int64_t epoch_size = config.epoch_size > 0 ? config.epoch_size : std::max<int64_t>(1, data.num_samples() / B);
   const std::string csv_path = join_path(config.out, "log.csv");
@@ -877,7 +688,7 @@ TrainResult train_model(const TrainConfig& config) {
     std::string failure;
     try {
       r = config.supervised_depth ? supervised_depth_step(model, bt)
-                                  : run_step(model, ops, bt, flags, pictures || st.step + 1 == config.steps,
+                                  : run_step(model, objective, bt, pictures || st.step + 1 == config.steps,
                                              config.oracle_depth_scale, config.pose_order == "temporal");
     } catch (const std::invalid_argument& e) {
       // The data and the configuration were checked before the first step: what the library
