@@ -13,6 +13,7 @@ insta_dm_tests = [
   'test_npy',
   'test_objective',
   'test_options',
+  'test_reprojection',
   'test_sampling',
   'test_se3',
   'test_ssim',

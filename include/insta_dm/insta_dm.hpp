@@ -21,6 +21,7 @@
 #include "objective.hpp"
 #include "options.hpp"
 #include "parallel.hpp"
+#include "reprojection.hpp"
 #include "sampling.hpp"
 #include "se3.hpp"
 #include "ssim.hpp"

@@ -28,39 +28,12 @@
 #include "detail/reprojection.hpp"
 #include "options.hpp"
 #include "parallel.hpp"
+#include "reprojection.hpp"
 #include "sampling.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
-
-/// Eq. 2 for one pixel: (u_s, v_s, Z) of target pixel uv with depth `depth` under pose = P_{t->s}.
-/// Z = max(P_z, min_depth) is D^sc; with the clamp active Z is constant.
-/// @param[out] J_out_depth d(u_s, v_s, Z) / d depth (3x1)   @param[out] J_out_pose ... / d pose (3x6)
-template <class T>
-Vector3<T> reproject(const Matrix3<T>& K, const Vector6<T>& pose, const Vector2<T>& uv, const T& depth,
-                     const T& min_depth, OptionalJacobian<T, 3, 1> J_out_depth = std::nullopt,
-                     OptionalJacobian<T, 3, 6> J_out_pose = std::nullopt) {
-  const Matrix3<T> K_inv = intrinsics_inverse(K);
-  Vector3<T> J_X_depth;
-  Eigen::Matrix<T, 3, 6> J_Y_pose;
-  Matrix3<T> J_Y_X;
-  const Vector3<T> X = backproject<T>(K_inv, uv, depth, J_X_depth);
-  const Vector3<T> Y = transform_point<T>(pose, X, J_Y_pose, J_Y_X);
-  const Vector3<T> P = K * Y;
-  const bool clamped = P(2) < min_depth;  // NaN is not clamped: it propagates
-  const T z = clamped ? min_depth : P(2);
-  const Vector3<T> out(P(0) / z, P(1) / z, z);
-  if (J_out_depth || J_out_pose) {
-    Matrix3<T> J_out_P;
-    J_out_P << T(1) / z, T(0), clamped ? T(0) : -out(0) / z, T(0), T(1) / z, clamped ? T(0) : -out(1) / z, T(0),
-        T(0), clamped ? T(0) : T(1);
-    const Matrix3<T> J_out_Y = J_out_P * K;
-    if (J_out_depth) *J_out_depth = J_out_Y * J_Y_X * J_X_depth;
-    if (J_out_pose) *J_out_pose = J_out_Y * J_Y_pose;
-  }
-  return out;
-}
 
 template <class T>
 struct InverseWarpInputs {
