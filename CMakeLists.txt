@@ -102,6 +102,8 @@ endfunction()
 if(INSTA_DM_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+  # The short library examples run as tests (example_<name>), so they build with them.
+  add_subdirectory(examples/library)
 endif()
 
 if(INSTA_DM_BUILD_PYTHON)
