@@ -43,6 +43,7 @@ endif
 
 if get_option('tests') and not meson.is_subproject()
   subdir('tests')
+  subdir('examples/library')  # the short library examples run as tests
 endif
 
 summary({'OpenMP': openmp_dep.found(), 'tests': get_option('tests') and not meson.is_subproject()})

@@ -16,3 +16,9 @@ foreach(src IN LISTS INSTA_DM_LIBRARY_EXAMPLE_SOURCES)
     set_tests_properties(example_${name} PROPERTIES ENVIRONMENT "OMP_WAIT_POLICY=${INSTA_DM_TEST_OMP_WAIT_POLICY}")
   endif()
 endforeach()
+
+# CMake globs, meson lists by hand: keep the two in step.
+add_test(NAME meson_example_list_in_sync
+         COMMAND ${CMAKE_COMMAND} -DEXAMPLES_DIR=${CMAKE_CURRENT_SOURCE_DIR}
+                 -P ${PROJECT_SOURCE_DIR}/cmake/check_meson_example_list.cmake)
+set_tests_properties(meson_example_list_in_sync PROPERTIES LABELS packaging)

@@ -1,0 +1,15 @@
+# Checks that examples/library/meson.build lists exactly the examples/library/*.cpp files (meson
+# has no glob):  cmake -DEXAMPLES_DIR=<examples/library> -P check_meson_example_list.cmake
+cmake_minimum_required(VERSION 3.16)
+file(GLOB _sources RELATIVE ${EXAMPLES_DIR} ${EXAMPLES_DIR}/*.cpp)
+string(REGEX REPLACE "\\.cpp(;|$)" "\\1" _sources "${_sources}")
+file(READ ${EXAMPLES_DIR}/meson.build _meson)
+string(REGEX MATCH "insta_dm_library_examples = \\[[^]]*\\]" _list "${_meson}")
+string(REGEX MATCHALL "'[A-Za-z0-9_]+'" _listed "${_list}")
+string(REPLACE "'" "" _listed "${_listed}")
+list(SORT _sources)
+list(SORT _listed)
+if(NOT _sources STREQUAL _listed)
+  message(FATAL_ERROR "examples/library/meson.build lists '${_listed}', the folder has '${_sources}'")
+endif()
+message(STATUS "examples/library/meson.build lists every examples/library/*.cpp")
