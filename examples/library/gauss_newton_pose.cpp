@@ -11,7 +11,8 @@
 // sampling.hpp) * J_uv_pose (2x6). Each iteration solves the 6x6 normal equations
 //     (sum w J^T J) dxi = -sum w J^T r,    xi <- xi + dxi
 // with Huber weights w (disocclusions and texture aliasing are outliers), starting from a
-// perturbed pose. Check: the estimate converges to the true P_{t->s} within a tolerance.
+// perturbed pose. Checks: the estimate converges to the true P_{t->s}, to float rounding when the
+// target is made from the source by eq. 2 itself, and within 2 cm / 2e-4 rad on the rendered one.
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -102,7 +103,7 @@ int main() {
   config.seed = 11;
   const synthetic::Scene scene = synthetic::make_scene(config);
   synthetic::RenderOptions render;
-  render.supersampling = 4;  // anti-aliased colours: bilinear interpolation between pixels is then close
+  render.supersampling = 4;  // anti-aliased colours, which bilinear interpolation follows closely
   const synthetic::Frame source = synthetic::render_frame(scene, 0, render), target = synthetic::render_frame(scene, 1, render);
   const Index H = scene.height, W = scene.width;
   const Vector6<double> truth = synthetic::camera_motion(scene, 1, 0);  // P_{t->s}
