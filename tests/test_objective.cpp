@@ -5,6 +5,7 @@
 #include <array>
 #include <cmath>
 
+#include <insta_dm/instance_wise_synthesis.hpp>
 #include <insta_dm/objective.hpp>
 
 #include "numdiff.hpp"

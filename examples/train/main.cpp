@@ -133,7 +133,7 @@ int main(int argc, char** argv) {
   // The paper's configuration: every loss of eq. 1 with its weights, the full method of Table 1.
   Model model("sigmoid", 0.02);
   TorchObjective objective(Options::paper(), step_config(Variant::full, /*temporal_pose=*/true));
-  std::vector<Tensor> networks, prior{model->height_prior};
+  std::vector<torch::Tensor> networks, prior{model->height_prior};
   for (const auto& p : model->named_parameters())
     if (p.key() != "height_prior") networks.push_back(p.value());
   torch::optim::Adam optimiser(
@@ -143,7 +143,7 @@ int main(int argc, char** argv) {
 
   double first_abs_rel = 0, last_abs_rel = 0;
   for (int64_t step = 1; step <= steps; ++step) {
-    Tensor true_depth;
+    torch::Tensor true_depth;
     const StepInput in = sample_batch(data, batch, true_depth);
     optimiser.zero_grad();
     const StepOutput out = training_step(model, objective, in, /*temporal_pose=*/true);
@@ -159,7 +159,7 @@ int main(int argc, char** argv) {
                   t.height, static_cast<long long>(objective.instances().total()), err);
     }
   }
-  std::printf("AbsRel of the target frames: %.3f at the first step, %.3f over the last 10 steps\n", first_abs_rel,
-              last_abs_rel);
+  std::printf("AbsRel of the target frames: %.3f at the first step, %.3f over the last %lld steps\n", first_abs_rel,
+              last_abs_rel, static_cast<long long>(std::min<int64_t>(10, steps)));
   return 0;
 }

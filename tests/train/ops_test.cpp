@@ -222,6 +222,8 @@ void check_gradients(const GradCheck& c, std::uint64_t seed) {
   }
 }
 
+}  // namespace
+
 TEST_CASE("pose_inverse: known answers, the library's inverse per row, gradient by central differences", "[ops]") {
   // Known answers: a pure translation negates; a yaw a about z with t = (1, 0, 0) gives
   // t' = -R^T t = (-cos a, sin a, 0) and euler (0, 0, -a).
