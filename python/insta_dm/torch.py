@@ -32,6 +32,14 @@ and, for the objective, the height prior; the images are data there, as in the l
 
 The object poses may depend on the stage-A outputs (the Obj-PoseNet input of eq. 11): the gradient
 reaching ``warped[d].warped_image`` (or ``.warped_depth``) is carried back through the forward warp.
+
+The training objective of the paper's three-frame cyclic scheme (Fig. 7), with the re-arranged
+Obj-PoseNet batch (§3.3), is ``TrainingObjective``::
+
+    obj = idt.TrainingObjective(variant="full", input_mean=0.45, input_std=0.225)
+    first, second = obj.warp([i_0, i_1, i_2], [d_0, d_1, d_2], [m_0, m_1, m_2], [p_0, p_1, p_2, p_3], K)
+    terms = obj.evaluate(obj_posenet(first, second), height_prior)
+    terms.total.backward()
 """
 from collections import namedtuple
 
@@ -47,6 +55,7 @@ __all__ = [
     "height_loss", "resolve_options",
     "InstanceWiseWarp", "InstanceWiseReconstruct", "ObjectiveEvaluate", "InstanceWiseSynthesis", "Objective",
     "WarpedFrame", "Reconstruction", "ObjectiveTerms", "instance_wise_synthesis", "objective",
+    "TrainingObjectInputs", "TrainingEvaluate", "TrainingObjective", "TrainingTerms",
 ]
 
 
@@ -639,3 +648,144 @@ def objective(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12,
     obj = Objective(preset, options, **overrides)
     obj.warp(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12, ego_pose_21, K)
     return obj.evaluate(object_pose_0, object_pose_1, height_prior)
+
+
+# ---------------------------------------------------------------------------------------------
+# The training objective over a sample scheme (insta_dm.TrainingObjective: the three-frame cyclic
+# scheme of Fig. 7 by default), with the re-arranged Obj-PoseNet batch of §3.3.
+#
+# Two Functions share one numpy engine per warp:
+#   TrainingObjectInputs   (depths, ego poses) -> Obj-PoseNet's input pairs (first, second); its
+#                          backward carries their gradients through stage A (the intermediate
+#                          frames) to the depths and ego poses;
+#   TrainingEvaluate       (depths, ego poses, the network's motions, p_h) -> the terms; its backward
+#                          is the engine's whole backward (stage B and A).
+# By linearity the sum is the gradient of the whole method.
+
+TrainingTerms = namedtuple("TrainingTerms", "reconstruction geometric smoothness translation height total")
+TrainingTerms.__doc__ = """The unweighted terms of eq. 1 (means, docs/conventions.md) and the weighted total,
+0-d tensors; only `total` is differentiable."""
+
+
+class _Sample:
+    """One warp of a sample: the numpy engine and the frame tensors it keeps views of."""
+
+    def __init__(self, engine, frames):
+        self.engine = engine
+        self.frames = frames
+        self.versions = tuple(f._version for f in frames)
+        self.stage_b = None
+
+    def check(self, fn):
+        for f, v in zip(self.frames, self.versions):
+            if f._version != v:
+                raise RuntimeError(f"insta_dm.torch: {fn}: an input of warp() was modified in place since warp()")
+
+    def ensure(self, token, rerun):
+        self.check("backward")
+        if self.stage_b is not token:
+            rerun()
+            self.stage_b = token
+
+
+class TrainingObjectInputs(torch.autograd.Function):
+    """(sample, F, D, *depths, *ego_poses) -> (first, second), Obj-PoseNet's input pairs (eq. 11) of
+    the re-arranged instances; gradients to the depths and ego poses through stage A."""
+
+    @staticmethod
+    def forward(ctx, sample, F, D, *tensors):
+        ctx.set_materialize_grads(False)
+        ctx.sample, ctx.F, ctx.D = sample, F, D
+        first, second = sample.engine.object_inputs()
+        return torch.from_numpy(first), torch.from_numpy(second)
+
+    @staticmethod
+    def backward(ctx, g_first, g_second):
+        if g_first is None and g_second is None:
+            return (None,) * (3 + ctx.F + ctx.D)
+        ctx.sample.check("backward")
+        depths, egos = ctx.sample.engine.object_inputs_backward(_np(g_first), _np(g_second))
+        return (None, None, None) + tuple(_t(a) for a in depths) + tuple(_t(a) for a in egos)
+
+
+class TrainingEvaluate(torch.autograd.Function):
+    """(sample, F, D, *depths, *ego_poses, motion, height_prior) -> the 6 fields of TrainingTerms:
+    stage B from the network's motions (total, 6) and every term; the backward of the total is the
+    engine's (to the depths, ego poses, motions (normalised per instance when configured) and p_h)."""
+
+    @staticmethod
+    def forward(ctx, sample, F, D, *tensors):
+        ctx.set_materialize_grads(False)
+        sample.check("evaluate")
+        motion, height_prior = tensors[F + D], tensors[F + D + 1]
+        args = (_np(motion), float(height_prior))
+        terms = sample.engine.evaluate(*args)
+        ctx.token = object()
+        sample.stage_b = ctx.token
+        ctx.sample, ctx.args, ctx.F, ctx.D = sample, args, F, D
+        ctx.height_prior = height_prior
+        out = tuple(_scalar(terms[k], tensors[0]) for k in TrainingTerms._fields)
+        ctx.mark_non_differentiable(*out[:-1])
+        return out
+
+    @staticmethod
+    def backward(ctx, *g):
+        g_total = g[-1]
+        if g_total is None:
+            return (None,) * (3 + ctx.F + ctx.D + 2)
+        sample = ctx.sample
+        sample.ensure(ctx.token, lambda: sample.engine.evaluate(*ctx.args))
+        depths, egos, g_motion, g_ph = sample.engine.backward(float(g_total))
+        ph = ctx.height_prior
+        return ((None, None, None) + tuple(_t(a) for a in depths) + tuple(_t(a) for a in egos) +
+                (_t(g_motion), torch.tensor(g_ph, dtype=ph.dtype).reshape(ph.shape)))
+
+
+class TrainingObjective:
+    """The torch twin of insta_dm.TrainingObjective (eq. 1 over the three-frame cyclic scheme of
+    Fig. 7 by default, with the re-arranged Obj-PoseNet batch of §3.3)::
+
+        obj = idt.TrainingObjective(variant="full", input_mean=0.45, input_std=0.225)
+        first, second = obj.warp(images, depths, masks, ego_poses, K)   # lists per frame / direction
+        terms = obj.evaluate(obj_posenet(first, second), height_prior)
+        terms.total.backward()
+
+    Differentiable with respect to the depths, the ego poses (P^0_{t->s} per direction), the motions
+    (through the network, to its inputs and on through stage A) and p_h; images, masks and K are data.
+    Takes the numpy class's keywords (preset=, options=, variant=, scheme=, object_order=, ...)."""
+
+    def __init__(self, **kwargs):
+        self._kwargs = kwargs
+        self._sample = None
+        self.engine = None
+
+    def warp(self, images, depths, masks, ego_poses, K):
+        """Stage A of every direction -> (first, second), the Obj-PoseNet input pairs. Starts a new
+        sample: a fresh engine, so that graphs of earlier warps stay valid."""
+        frames = list(images) + list(depths) + list(masks) + list(ego_poses) + [K]
+        for f in frames:
+            if not isinstance(f, torch.Tensor):
+                raise TypeError("insta_dm.torch.TrainingObjective.warp: every input must be a torch.Tensor")
+        self.engine = _m.TrainingObjective(**self._kwargs)
+        self.engine.warp([_np(t) for t in images], [_np(t) for t in depths], [_np(t) for t in masks],
+                         [_np(t) for t in ego_poses], _np(K))
+        self._sample = _Sample(self.engine, frames)
+        self._tensors = (list(depths), list(ego_poses))
+        F, D = len(depths), len(ego_poses)
+        return TrainingObjectInputs.apply(self._sample, F, D, *depths, *ego_poses)
+
+    def instances(self):
+        """The re-arranged instances of the last warp (insta_dm.TrainingObjective.instances)."""
+        if self.engine is None:
+            raise RuntimeError("insta_dm.torch.TrainingObjective.instances: call warp() first")
+        return self.engine.instances()
+
+    def evaluate(self, motion, height_prior):
+        """Stage B from the network's outputs (total, 6) and p_h (a float or a 0-d tensor) -> TrainingTerms."""
+        if self._sample is None:
+            raise RuntimeError("insta_dm.torch.TrainingObjective.evaluate: call warp() first")
+        depths, egos = self._tensors
+        if not isinstance(height_prior, torch.Tensor):
+            height_prior = torch.tensor(float(height_prior), dtype=depths[0].dtype)
+        out = TrainingEvaluate.apply(self._sample, len(depths), len(egos), *depths, *egos, motion, height_prior)
+        return TrainingTerms(*out)
