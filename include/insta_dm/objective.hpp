@@ -260,17 +260,7 @@ class Objective {
       if (swapped(i)) p = pose_inverse<T>(p);
       for (int j = 0; j < 6; ++j) pose_(batch_.image[static_cast<std::size_t>(i)], batch_.slot[static_cast<std::size_t>(i)], j) = p(j);
     }
-    if (flags_.forward_objects)  // Fig. 7: the two motions of the same direction averaged
-      for (const auto& pr : cfg_.scheme.same_motion)
-        for (Index b = 0; b < B; ++b)
-          for (Index k = 0; k < N; ++k) {
-            if (!valid(pr[0], b, k) || !valid(pr[1], b, k)) continue;
-            for (int j = 0; j < 6; ++j) {
-              T& a = pose_(pr[0] * B + b, k, j);
-              T& c = pose_(pr[1] * B + b, k, j);
-              a = c = T(0.5) * (a + c);
-            }
-          }
+    average_same_motion(pose_);
     from_motion_ = true;
     motion_ = motion;
     return stage_b(height_prior);
@@ -523,23 +513,31 @@ class Objective {
     return n;
   }
 
+  /// Fig. 7's regularisation, in place on a (D B, N, 6) slot tensor: the motions of two directions
+  /// in the same temporal direction (SynthesisScheme::same_motion) are replaced by their mean where
+  /// the instance is valid in both; forward variants only. The map is symmetric: its own adjoint.
+  void average_same_motion(Tensor<T, 3>& t) const {
+    if (!flags_.forward_objects) return;
+    const Index B = batch_.batch / std::max<Index>(cfg_.scheme.size(), 1), N = batch_.slots;
+    for (const auto& pr : cfg_.scheme.same_motion)
+      for (Index b = 0; b < B; ++b)
+        for (Index k = 0; k < N; ++k) {
+          if (!valid(pr[0], b, k) || !valid(pr[1], b, k)) continue;
+          for (int j = 0; j < 6; ++j) {
+            T& a = t(pr[0] * B + b, k, j);
+            T& c = t(pr[1] * B + b, k, j);
+            a = c = T(0.5) * (a + c);
+          }
+        }
+  }
+
   /// The adjoint of evaluate(motion)'s mapping, scaled per instance (§3.3) when configured.
   void motion_backward(const TensorView<T, 2>& out) {
     constexpr const char* fn = "Objective::backward";
     if (!from_motion_) detail::fail(fn, "object_motion gradients need evaluate(motion) (the re-arranged batch)");
     detail::check_shape(fn, "object_motion", out, {batch_.total(), 6});
-    const Index D = cfg_.scheme.size(), B = batch_.batch / std::max<Index>(D, 1), N = batch_.slots;
-    Tensor<T, 3> g = g_pose_;  // the averaging's adjoint: both get the mean of the two gradients
-    if (flags_.forward_objects)
-      for (const auto& pr : cfg_.scheme.same_motion)
-        for (Index b = 0; b < B; ++b)
-          for (Index k = 0; k < N; ++k) {
-            if (!valid(pr[0], b, k) || !valid(pr[1], b, k)) continue;
-            for (int j = 0; j < 6; ++j) {
-              const T m = T(0.5) * (g_pose_(pr[0] * B + b, k, j) + g_pose_(pr[1] * B + b, k, j));
-              g(pr[0] * B + b, k, j) = g(pr[1] * B + b, k, j) = m;
-            }
-          }
+    Tensor<T, 3> g = g_pose_;
+    average_same_motion(g);  // its own adjoint
     for (Index i = 0; i < batch_.total(); ++i) {
       Vector6<T> gp;
       for (int j = 0; j < 6; ++j) gp(j) = g(batch_.image[static_cast<std::size_t>(i)], batch_.slot[static_cast<std::size_t>(i)], j);

@@ -433,15 +433,16 @@ class _Pair:
     names the stage-B evaluation the engine holds now, so that a backward of an older one (several
     reconstruct/evaluate calls after one warp) first re-runs it."""
 
-    def __init__(self, engine, frames):
+    def __init__(self, engine, frames, names=_FRAME_NAMES):
         self.engine = engine
         self.frames = frames
+        self.names = names
         self.versions = tuple(f._version for f in frames)
         self.stage_b = None
 
     def check(self, fn):
         """The engine reads the frames in place: none may have changed since warp()."""
-        for name, f, v in zip(_FRAME_NAMES, self.frames, self.versions):
+        for name, f, v in zip(self.names, self.frames, self.versions):
             if f._version != v:
                 raise RuntimeError(f"insta_dm.torch: {fn}: '{name}' was modified in place since warp()")
 
@@ -654,7 +655,7 @@ def objective(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12,
 # The training objective over a sample scheme (insta_dm.TrainingObjective: the three-frame cyclic
 # scheme of Fig. 7 by default), with the re-arranged Obj-PoseNet batch of §3.3.
 #
-# Two Functions share one numpy engine per warp:
+# Two Functions share one numpy engine per warp (a _Pair of the engine and its frames):
 #   TrainingObjectInputs   (depths, ego poses) -> Obj-PoseNet's input pairs (first, second); its
 #                          backward carries their gradients through stage A (the intermediate
 #                          frames) to the depths and ego poses;
@@ -665,27 +666,6 @@ def objective(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12,
 TrainingTerms = namedtuple("TrainingTerms", "reconstruction geometric smoothness translation height total")
 TrainingTerms.__doc__ = """The unweighted terms of eq. 1 (means, docs/conventions.md) and the weighted total,
 0-d tensors; only `total` is differentiable."""
-
-
-class _Sample:
-    """One warp of a sample: the numpy engine and the frame tensors it keeps views of."""
-
-    def __init__(self, engine, frames):
-        self.engine = engine
-        self.frames = frames
-        self.versions = tuple(f._version for f in frames)
-        self.stage_b = None
-
-    def check(self, fn):
-        for f, v in zip(self.frames, self.versions):
-            if f._version != v:
-                raise RuntimeError(f"insta_dm.torch: {fn}: an input of warp() was modified in place since warp()")
-
-    def ensure(self, token, rerun):
-        self.check("backward")
-        if self.stage_b is not token:
-            rerun()
-            self.stage_b = token
 
 
 class TrainingObjectInputs(torch.autograd.Function):
@@ -769,9 +749,11 @@ class TrainingObjective:
         self.engine = _m.TrainingObjective(**self._kwargs)
         self.engine.warp([_np(t) for t in images], [_np(t) for t in depths], [_np(t) for t in masks],
                          [_np(t) for t in ego_poses], _np(K))
-        self._sample = _Sample(self.engine, frames)
-        self._tensors = (list(depths), list(ego_poses))
         F, D = len(depths), len(ego_poses)
+        names = ([f"images[{f}]" for f in range(F)] + [f"depths[{f}]" for f in range(F)] +
+                 [f"masks[{f}]" for f in range(F)] + [f"ego_poses[{d}]" for d in range(D)] + ["K"])
+        self._sample = _Pair(self.engine, frames, names)
+        self._tensors = (list(depths), list(ego_poses))
         return TrainingObjectInputs.apply(self._sample, F, D, *depths, *ego_poses)
 
     def instances(self):

@@ -32,6 +32,32 @@ py::array copy_out(const Tensor<U, N>& t) {
   return out.array;
 }
 
+/// New arrays for the gradients of a sample's depths (per frame) and ego poses (per direction).
+template <class T>
+struct SampleGradArrays {
+  std::vector<Output<T, 4>> depth_arrays;
+  std::vector<Output<T, 2>> ego_arrays;
+  std::vector<TensorView<T, 4>> depth;
+  std::vector<TensorView<T, 2>> ego;
+  SampleGradArrays(std::size_t F, std::size_t D, Index B, Index H, Index W) {
+    for (std::size_t f = 0; f < F; ++f) {
+      depth_arrays.emplace_back(std::array<Index, 4>{B, 1, H, W});
+      depth.push_back(depth_arrays.back().view);
+    }
+    for (std::size_t d = 0; d < D; ++d) {
+      ego_arrays.emplace_back(std::array<Index, 2>{B, 6});
+      ego.push_back(ego_arrays.back().view);
+    }
+  }
+  /// (list of depth gradients, list of ego-pose gradients)
+  py::tuple lists() const {
+    py::list depths, egos;
+    for (const auto& o : depth_arrays) depths.append(o.array);
+    for (const auto& o : ego_arrays) egos.append(o.array);
+    return py::make_tuple(depths, egos);
+  }
+};
+
 class PyTrainingObjective {
  public:
   PyTrainingObjective(const std::string& preset, py::object options, const std::string& variant,
@@ -164,17 +190,11 @@ class PyTrainingObjective {
       const auto& in = e.synthesis().inputs();
       const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
       const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
-      std::vector<Output<T, 4>> gd, extra;
-      std::vector<Output<T, 2>> ge;
+      SampleGradArrays<T> out(F, D, B, H, W);
+      std::vector<Output<T, 4>> extra;
       ObjectiveGrads<T> g;
-      for (std::size_t f = 0; f < F; ++f) {
-        gd.emplace_back(std::array<Index, 4>{B, 1, H, W});
-        g.depth.push_back(gd.back().view);
-      }
-      for (std::size_t d = 0; d < D; ++d) {
-        ge.emplace_back(std::array<Index, 2>{B, 6});
-        g.ego_pose.push_back(ge.back().view);
-      }
+      g.depth = out.depth;
+      g.ego_pose = out.ego;
       Output<T, 2> gm({e.instances().total(), 6});
       g.object_motion = gm.view;
       T gph = T(0);
@@ -198,10 +218,8 @@ class PyTrainingObjective {
         e.backward(g, T(grad_total), ex);
         return 0;
       });
-      py::list depths, egos;
-      for (auto& o : gd) depths.append(o.array);
-      for (auto& o : ge) egos.append(o.array);
-      return py::make_tuple(depths, egos, gm.array, double(gph));
+      const py::tuple lists = out.lists();
+      return py::make_tuple(lists[0], lists[1], gm.array, double(gph));
     });
   }
 
@@ -219,17 +237,10 @@ class PyTrainingObjective {
       const auto& in = e.synthesis().inputs();
       const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
       const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
-      std::vector<Output<T, 4>> gd, gi;
-      std::vector<Output<T, 2>> ge;
-      std::vector<TensorView<T, 4>> depth, image;
-      std::vector<TensorView<T, 2>> ego;
-      for (std::size_t f = 0; f < F; ++f) {
-        gd.emplace_back(std::array<Index, 4>{B, 1, H, W});
-        depth.push_back(gd.back().view);
-      }
+      SampleGradArrays<T> out(F, D, B, H, W);
+      std::vector<Output<T, 4>> gi;
+      std::vector<TensorView<T, 4>> image;
       for (std::size_t d = 0; d < D; ++d) {
-        ge.emplace_back(std::array<Index, 2>{B, 6});
-        ego.push_back(ge.back().view);
         gi.emplace_back(std::array<Index, 4>{B, C, H, W});
         image.push_back(gi.back().view);
       }
@@ -237,13 +248,10 @@ class PyTrainingObjective {
       const auto v2 = view<T, 4>(g2, fn, "grad_second", "(total, C, H, W)");
       released([&] {
         e.object_inputs_backward(v1, v2, image);
-        e.warp_backward(std::vector<TensorView<const T, 4>>(image.begin(), image.end()), {}, depth, ego);
+        e.warp_backward(std::vector<TensorView<const T, 4>>(image.begin(), image.end()), {}, out.depth, out.ego);
         return 0;
       });
-      py::list depths, egos;
-      for (auto& o : gd) depths.append(o.array);
-      for (auto& o : ge) egos.append(o.array);
-      return py::make_tuple(depths, egos);
+      return out.lists();
     });
   }
 

@@ -58,5 +58,5 @@ def test_torch_training_objective_refuses_inputs_changed_in_place():
     depths = [d.clone() for d in s["depths"]]
     first, second = obj.warp(s["images"], depths, s["masks"], s["egos"], s["K"])
     depths[0].add_(1.0)
-    with pytest.raises(RuntimeError, match="modified in place"):
+    with pytest.raises(RuntimeError, match=r"'depths\[0\]' was modified in place"):
         obj.evaluate(torch.zeros(first.shape[0], 6, dtype=torch.float64), 1.0)
