@@ -24,9 +24,24 @@ find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 2.6 CONFIG REQUIRED)
 message(STATUS "insta_dm: Python bindings for ${Python3_EXECUTABLE} (${Python3_VERSION}), pybind11 ${pybind11_VERSION}")
 
+# One translation unit per concept (they compile in parallel); src/common.hpp is what they share.
+# Listed longest to compile first, so that a parallel build does not end waiting on a long one.
+set(INSTA_DM_EXTENSION_SOURCES
+  src/objective.cpp  # InstanceWiseSynthesis, Objective
+  src/synthesis.cpp  # masks, instance-wise reconstruction, InstanceBatch
+  src/warp.cpp       # inverse and forward warp
+  src/losses.cpp     # SSIM and the loss terms
+  src/geometry.cpp   # poses, rotations, intrinsics
+  src/options.cpp    # Options, options(), threads
+  src/common.cpp     # messages, numpy arguments -> arrays of the call's dtype
+  src/module.cpp)    # PYBIND11_MODULE: calls the bind_* of the others
 # NO_EXTRAS: no LTO and no stripping (fast builds on small machines; symbols for debugging).
-pybind11_add_module(_insta_dm MODULE NO_EXTRAS insta_dm_module.cpp)
+pybind11_add_module(_insta_dm MODULE NO_EXTRAS ${INSTA_DM_EXTENSION_SOURCES})
 target_link_libraries(_insta_dm PRIVATE insta_dm::insta_dm)
+# pybind11 and Eigen parsed once for all the translation units, not once each.
+if(NOT CMAKE_VERSION VERSION_LESS 3.16)
+  target_precompile_headers(_insta_dm PRIVATE <pybind11/numpy.h> <pybind11/pybind11.h> <pybind11/stl.h> <Eigen/Core>)
+endif()
 set_target_properties(_insta_dm PROPERTIES
   LIBRARY_OUTPUT_DIRECTORY ${CMAKE_CURRENT_BINARY_DIR}/insta_dm
   CXX_VISIBILITY_PRESET hidden
