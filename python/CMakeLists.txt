@@ -28,6 +28,7 @@ message(STATUS "insta_dm: Python bindings for ${Python3_EXECUTABLE} (${Python3_V
 # Listed longest to compile first, so that a parallel build does not end waiting on a long one.
 set(INSTA_DM_EXTENSION_SOURCES
   src/objective.cpp  # InstanceWiseSynthesis, Objective
+  src/training_objective.cpp  # TrainingObjective
   src/synthesis.cpp  # masks, instance-wise reconstruction, InstanceBatch
   src/warp.cpp       # inverse and forward warp
   src/losses.cpp     # SSIM and the loss terms

@@ -22,6 +22,7 @@ from ._insta_dm import (  # noqa: F401
     InstanceWiseSynthesis,
     Objective,
     Options,
+    TrainingObjective,
     __version__,
     apply_mask,
     background_mask,

@@ -63,6 +63,7 @@ void bind_geometry(py::module_& m);   // geometry.cpp: poses, rotations, intrins
 void bind_warp(py::module_& m);       // warp.cpp: inverse and forward warp (eq. 2-6)
 void bind_synthesis(py::module_& m);  // synthesis.cpp: masks, instance-wise reconstruction, InstanceBatch
 void bind_objective(py::module_& m);  // objective.cpp: InstanceWiseSynthesis, Objective
+void bind_training_objective(py::module_& m);  // training_objective.cpp: TrainingObjective
 void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 21-25)
 
 // ---------------------------------------------------------------------------------------------
@@ -194,6 +195,14 @@ struct Output {
   }
   py::object object() const { return view.defined() ? py::object(array) : py::object(py::none()); }
 };
+
+/// A new array holding a copy of a library-owned tensor (an engine's intermediates).
+template <class U, int N>
+py::array copy_array(const Tensor<U, N>& t) {
+  Output<U, N> out(t.shape());
+  std::copy(t.data(), t.data() + t.numel(), out.array.mutable_data());
+  return out.array;
+}
 
 /// An output that is only allocated when `wanted`.
 template <class T, int N>

@@ -25,5 +25,6 @@ PYBIND11_MODULE(_insta_dm, m) {
   bind_warp(m);
   bind_synthesis(m);
   bind_objective(m);
+  bind_training_objective(m);
   bind_losses(m);
 }

@@ -65,18 +65,18 @@ class PairEngine {
       using T = decltype(tag);
       const auto& D = synthesis_of(engine<T>(false)).direction(d);
       py::dict out;
-      out["background"] = copy(D.background);
-      out["warped_image"] = copy(D.warped_image);
-      out["warped_depth"] = copy(D.warped_depth);
-      out["warped_valid"] = copy(D.warped_valid);
-      out["warped_masks"] = copy(D.warped_masks);
-      out["source_index"] = copy(D.source_index);
+      out["background"] = copy_array(D.background);
+      out["warped_image"] = copy_array(D.warped_image);
+      out["warped_depth"] = copy_array(D.warped_depth);
+      out["warped_valid"] = copy_array(D.warped_valid);
+      out["warped_masks"] = copy_array(D.warped_masks);
+      out["source_index"] = copy_array(D.source_index);
       if (evaluated_) {
-        out["reconstruction"] = copy(D.reconstruction);
-        out["valid_mask"] = copy(D.valid_mask);
-        out["inconsistency"] = copy(D.inconsistency);
-        out["weight"] = copy(D.weight);
-        out["propagated_masks"] = copy(D.propagated_masks);
+        out["reconstruction"] = copy_array(D.reconstruction);
+        out["valid_mask"] = copy_array(D.valid_mask);
+        out["inconsistency"] = copy_array(D.inconsistency);
+        out["weight"] = copy_array(D.weight);
+        out["propagated_masks"] = copy_array(D.propagated_masks);
       }
       return out;
     });
@@ -100,12 +100,6 @@ class PairEngine {
     return *p;
   }
 
-  template <class U, int N>
-  static py::array copy(const Tensor<U, N>& t) {
-    Output<U, N> out(t.shape());
-    std::copy(t.data(), t.data() + t.numel(), out.array.mutable_data());
-    return out.array;
-  }
 
   /// The object poses of stage B, kept alive (the engine holds views of them).
   template <class T>

@@ -25,12 +25,6 @@ ObjectInputOrder order_from(const std::string& name) {
                         name + "'");
 }
 
-template <class U, int N>
-py::array copy_out(const Tensor<U, N>& t) {
-  Output<U, N> out(t.shape());
-  std::copy(t.data(), t.data() + t.numel(), out.array.mutable_data());
-  return out.array;
-}
 
 /// New arrays for the gradients of a sample's depths (per frame) and ego poses (per direction).
 template <class T>
@@ -266,16 +260,16 @@ class PyTrainingObjective {
       auto& e = engine<T>(false);
       const auto& S = e.synthesis().direction(d);
       py::dict out;
-      out["background"] = copy_out(S.background);
-      out["warped_image"] = copy_out(S.warped_image);
-      out["warped_depth"] = copy_out(S.warped_depth);
-      out["warped_masks"] = copy_out(S.warped_masks);
+      out["background"] = copy_array(S.background);
+      out["warped_image"] = copy_array(S.warped_image);
+      out["warped_depth"] = copy_array(S.warped_depth);
+      out["warped_masks"] = copy_array(S.warped_masks);
       if (evaluated_) {
-        out["reconstruction"] = copy_out(S.reconstruction);
-        out["valid_mask"] = copy_out(S.valid_mask);
-        out["inconsistency"] = copy_out(S.inconsistency);
-        out["weight"] = copy_out(S.weight);
-        out["propagated_masks"] = copy_out(S.propagated_masks);
+        out["reconstruction"] = copy_array(S.reconstruction);
+        out["valid_mask"] = copy_array(S.valid_mask);
+        out["inconsistency"] = copy_array(S.inconsistency);
+        out["weight"] = copy_array(S.weight);
+        out["propagated_masks"] = copy_array(S.propagated_masks);
         const auto p = e.object_pose(d);
         Output<T, 3> pose(p.shape());
         for (Index b = 0; b < p.size(0); ++b)
