@@ -12,7 +12,7 @@ import torch
 
 import insta_dm
 import reference_impl as R
-from helpers import DTYPES, assert_close, coord_eps, fw_eps, hi, make_K, make_pose, np_, options, smooth_field
+from helpers import assert_close, coord_eps, fw_eps, hi, make_K, make_pose, np_, options, smooth_field
 from test_parity_instance import boxes
 
 DIRECTIONS = [(0, 1), (1, 0), (2, 1), (1, 2)]  # SynthesisScheme::three_frame()
@@ -109,8 +109,14 @@ def reference(s, opt, variant, motion_of, p_h, dtype, e):
                 rows=rows, generic=generic)
 
 
-@pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("variant", ["full", "forward", "inverse+gc", "baseline+gc"])
+# float32 on the configurations without forward warps: with four of them a float32 scene whose every
+# splat is unambiguous at the library's precision is too rare (none in 40 seeds at 10x14); the pair
+# objective's float32 parity (test_parity_objective.py) covers the forward warp in float32.
+CASES = [(torch.float64, v) for v in ["full", "forward", "inverse+gc", "baseline+gc"]] + \
+        [(torch.float32, v) for v in ["inverse+gc", "baseline+gc"]]
+
+
+@pytest.mark.parametrize("dtype,variant", CASES)
 def test_training_objective(dtype, variant):
     opt = options("paper", detach=False)
     e = coord_eps(dtype) if dtype == torch.float64 else 2e-4
@@ -119,12 +125,12 @@ def test_training_objective(dtype, variant):
 
     def motion_of(n):
         if n not in motions:
-            motions[n] = torch.tensor(np.stack([make_pose(rng, 1, 0.1, 0.02)[0] for _ in range(n)]).reshape(n, 6),
+            motions[n] = torch.tensor(np.array([make_pose(rng, 1, 0.1, 0.02)[0] for _ in range(n)]).reshape(n, 6),
                                       dtype=dtype)
         return motions[n]
 
     for seed in range(20, 220):
-        s = scene(seed, dtype)
+        s = scene(seed, dtype, **(dict(H=10, W=14) if dtype == torch.float32 else {}))
         ref = reference(s, opt, variant, motion_of, 0.7, dtype, e)
         if ref["generic"]:
             break
