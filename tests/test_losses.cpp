@@ -9,6 +9,12 @@
 #include <vector>
 
 #include <insta_dm/losses.hpp>
+#include <insta_dm/losses/common.hpp>
+#include <insta_dm/losses/geometric.hpp>
+#include <insta_dm/losses/height.hpp>
+#include <insta_dm/losses/photometric.hpp>
+#include <insta_dm/losses/smoothness.hpp>
+#include <insta_dm/losses/translation_prior.hpp>
 
 #include "numdiff.hpp"
 
