@@ -1,9 +1,26 @@
 // The paper and reference presets (insta_dm/options.hpp) select every documented difference.
 #include <catch2/catch.hpp>
 
+#include <type_traits>
+
+#include <insta_dm/modes.hpp>  // first: it stands alone
 #include <insta_dm/options.hpp>
 
 using namespace insta_dm;
+
+TEST_CASE("the mode enums of Options are those of modes.hpp", "[options]") {
+  STATIC_REQUIRE(std::is_same<decltype(Options::padding), Padding>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::splat_rounding), SplatRounding>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::forward_image), ForwardImageMode>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::mask_rounding), MaskRounding>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::background_validity), BackgroundValidity>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::object_motion), ObjectMotion>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::photometric), PhotometricForm>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::reconstruction_support), ReconstructionSupport>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::smoothness), SmoothnessForm>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::pixel_height), PixelHeight>::value);
+  CHECK(Options::from(Preset::reference).padding == Padding::zeros);
+}
 
 TEST_CASE("paper preset is the default and follows the paper", "[options][convention]") {
   const Options p = Options::from(Preset::paper);

@@ -1,81 +1,15 @@
 // insta_dm/options.hpp: every convention on which the paper and the authors' released code
-// ("the reference") differ, in one object (DESIGN.md, "Where the reference code differs").
+// ("the reference") differ, in one object (docs/conventions.md, "Paper vs released code"); the
+// enums of its fields are in modes.hpp.
 // Options::paper() is the default; Options::reference() reproduces the released code. Each field
 // can also be set on its own. Each field names the function that reads it.
 #pragma once
 
 #include "camera.hpp"
+#include "modes.hpp"
 #include "sampling.hpp"
 
 namespace insta_dm {
-
-enum class Preset { paper, reference };
-
-/// Forward splat: which integer pixel a projected point lands on (forward_warp.hpp).
-enum class SplatRounding {
-  nearest,   ///< paper: round to the nearest pixel centre
-  truncate,  ///< reference: `.long()`, so x in (-1, 0) lands in column 0
-};
-
-/// How the forward-warped image is produced (forward_warp.hpp).
-enum class ForwardImageMode {
-  splat,             ///< paper: splat the image values with the z-buffer winner
-  inverse_resample,  ///< reference: splat depth only, inverse-warp the image with it and the
-                     ///< inverse pose; valid = forward-valid * inverse-valid
-};
-
-/// Rounding of warped masks back to {0, 1} after each warp (paper eq. 15).
-enum class MaskRounding {
-  ceil,   ///< paper: "round up" (any coverage counts)
-  round,  ///< reference: `.round()` (coverage >= 0.5 counts)
-};
-
-/// Object motion model (paper eq. 11).
-enum class ObjectMotion {
-  full,              ///< paper: 6-DoF per instance
-  translation_only,  ///< reference: translation per instance, rotation = ego rotation
-};
-
-/// Photometric term of L_r (eq. 21).
-enum class PhotometricForm {
-  paper,      ///< (1 - gamma) |I - I^|_1 + gamma (1 - SSIM)
-  reference,  ///< 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
-};
-
-/// The background term of the valid mask M^ (eq. 16) in instance_reconstruction.
-/// The paper handles view-exiting pixels "with M^ and D^diff": a background sample out of view
-/// reads depth 0, so D^diff = 1 and V = 0 there. Printed literally, eq. 16 still counts such a
-/// pixel in M^, i.e. in the normalisers of L_r and L_g, and in L_g itself with D^diff = 1.
-enum class BackgroundValidity {
-  in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
-            ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets (DESIGN.md
-            ///< lists no difference of the released code here; not checked against its source)
-  mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
-};
-
-/// Which pixels of the valid mask M^ (eq. 16) L_r (eq. 21) counts (losses.hpp).
-/// The SSIM term at x reads the synthesized image on the 3x3 window around x, and a warp writes 0
-/// where its sample falls out of view, so at a valid pixel next to an invalid one the SSIM compares
-/// the target with those zeros. The paper does not say what happens there.
-enum class ReconstructionSupport {
-  window,  ///< default: x counts when M^ > 0 on its whole SSIM window (clipped to the image, whose
-           ///< border SSIM reflects); the same as `pixel` when pe has no SSIM term (gamma = 0)
-  pixel,   ///< reference: x counts when M^(x) > 0, whatever its SSIM window read
-};
-
-/// Smoothness term L_s (eq. 23).
-enum class SmoothnessForm {
-  paper,      ///< sum of squared edge-aware depth gradients
-  reference,  ///< mean-normalised depth, L1 gradients weighted by exp(-mean |grad I|), first
-              ///< row/column zeroed, mean over H*W
-};
-
-/// How h_k, the pixel height of instance k in L_h (eq. 25), is measured from its mask.
-enum class PixelHeight {
-  rows_spanned,   ///< default: max row - min row + 1, the number of pixel rows the mask spans (an
-                  ///< object whose image is L pixels tall covers L pixel centres on average)
-  max_minus_min,  ///< reference: max row - min row (one pixel less; 0 for a one-row mask)
-};
 
 /// The loss weights lambda of eq. 1.
 struct LossWeights {

@@ -6,7 +6,7 @@
 // x0 = floor(x), wx = x - x0 (and likewise y), the sample is
 //     I(x, y) = (1-wx)(1-wy) I[y0][x0] + wx (1-wy) I[y0][x0+1] + (1-wx) wy I[y0+1][x0] + wx wy I[y0+1][x0+1]
 // and is piecewise bilinear: its derivative jumps where x or y is an integer.
-// Padding decides what lies outside [0, W-1] x [0, H-1]:
+// Padding (modes.hpp) decides what lies outside [0, W-1] x [0, H-1]:
 //   zeros   corners outside the image read 0 (and receive no gradient);
 //   border  the coordinate is clamped into the image first (no coordinate gradient where clamped).
 // Non-finite coordinates sample 0 under both paddings and propagate no gradient.
@@ -15,11 +15,10 @@
 #include <algorithm>
 #include <cmath>
 
+#include "modes.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
-
-enum class Padding { zeros, border };
 
 /// The four taps of one bilinear lookup: element offsets of (x0,y0), (x0+1,y0), (x0,y0+1),
 /// (x0+1,y0+1) in a plane with the given strides, their weights, and d weight / dx, dy.
