@@ -33,6 +33,7 @@
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "inverse_warp.hpp"
@@ -161,18 +162,7 @@ std::array<Index, 6> check_forward_warp_inputs(const char* fn, const ForwardWarp
   const Index alpha = opt.upsample;
   if (alpha * alpha * H * W >= Index(1) << 31)
     fail(fn, "the upsampled grid alpha^2 H W = " + std::to_string(alpha * alpha * H * W) + " must be < 2^31");
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int k = 0; k < 6; ++k) {
-      using std::isfinite;
-      if (!isfinite(in.pose(b, k))) {
-        std::ostringstream os;
-        os << "argument 'pose' must be finite, got pose[" << b << "][" << k << "] = " << in.pose(b, k);
-        fail(fn, os.str());
-      }
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("pose", in.pose));
   return {B, C, H, W, in.masks.defined() ? in.masks.size(1) : 0, alpha};
 }
 

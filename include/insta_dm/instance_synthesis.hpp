@@ -36,6 +36,7 @@
 
 #include "camera.hpp"
 #include "depth_inconsistency.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "forward_warp.hpp"
@@ -266,16 +267,8 @@ std::array<Index, 5> check_instance_reconstruction_inputs(const char* fn, const 
   // read masks and image with one stencil: they must share the layout.
   if (in.warped_masks.stride(2) != in.warped_image.stride(2) || in.warped_masks.stride(3) != in.warped_image.stride(3))
     fail(fn, "arguments 'warped_image' and 'warped_masks' must have the same row and column strides");
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int j = 0; j < 6; ++j) {
-      using std::isfinite;
-      if (!isfinite(in.ego_pose(b, j))) fail(fn, "argument 'ego_pose' must be finite");
-      for (Index k = 0; k < N; ++k)
-        if (!isfinite(in.object_pose(b, k, j))) fail(fn, "argument 'object_pose' must be finite");
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("ego_pose", in.ego_pose, false),
+                      finite_parameter("object_pose", in.object_pose, false));
   return {B, C, H, W, N};
 }
 

@@ -18,12 +18,12 @@
 #pragma once
 
 #include <cmath>
-#include <sstream>
 #include <vector>
 
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "options.hpp"
@@ -104,21 +104,6 @@ struct InverseWarpWorkspace {
 
 namespace detail {
 
-template <class T>
-Matrix3<T> read_matrix3(const TensorView<const T, 3>& K, Index b) {
-  Matrix3<T> M;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) M(i, j) = K(b, i, j);
-  return M;
-}
-
-template <class T>
-Vector6<T> read_pose(const TensorView<const T, 2>& pose, Index b) {
-  Vector6<T> xi;
-  for (int k = 0; k < 6; ++k) xi(k) = pose(b, k);
-  return xi;
-}
-
 /// Validates the inputs shared by forward and backward; returns {B, C, H, W, Cr}.
 template <class T>
 std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarpInputs<T>& in,
@@ -133,18 +118,7 @@ std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarp
   check_optional_shape(fn, "ref_map", in.ref_map, {B, kAny, H, W});
   const Index Cr = in.ref_map.defined() ? in.ref_map.size(1) : 0;
   check_positive_finite(fn, "min_depth", opt.min_depth);
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int k = 0; k < 6; ++k) {
-      using std::isfinite;
-      if (!isfinite(in.pose(b, k))) {
-        std::ostringstream os;
-        os << "argument 'pose' must be finite, got pose[" << b << "][" << k << "] = " << in.pose(b, k);
-        fail(fn, os.str());
-      }
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("pose", in.pose));
   return {B, C, H, W, Cr};
 }
 

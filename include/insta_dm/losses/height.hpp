@@ -12,6 +12,7 @@
 #include <Eigen/Core>
 
 #include "../camera.hpp"
+#include "../detail/camera_checks.hpp"
 #include "../detail/check.hpp"
 #include "../options.hpp"
 #include "../parallel.hpp"
@@ -53,13 +54,7 @@ std::array<Index, 4> check_height_inputs(const char* fn, const HeightLossInputs<
                  shape_string(in.masks.shape()));
   check_shape(fn, "depth", in.depth, {B, 1, H, W});
   check_shape(fn, "K", in.K, {B, 3, 3});
-  for (Index b = 0; b < B; ++b) {
-    Matrix3<T> K;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) K(i, j) = in.K(b, i, j);
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(K, fn, name.c_str());
-  }
+  check_batch_cameras(fn, in.K);
   using std::isfinite;
   if (!isfinite(in.height_prior)) {
     std::ostringstream os;

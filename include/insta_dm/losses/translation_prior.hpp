@@ -4,7 +4,6 @@
 
 #include <array>
 #include <cmath>
-#include <sstream>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -12,6 +11,7 @@
 #include <Eigen/Core>
 
 #include "../camera.hpp"
+#include "../detail/camera_checks.hpp"
 #include "../detail/check.hpp"
 #include "../options.hpp"
 #include "../parallel.hpp"
@@ -61,23 +61,7 @@ std::array<Index, 4> check_translation_prior_inputs(const char* fn, const Transl
   check_shape(fn, "warped_depth", in.warped_depth, {B, 1, H, W});
   check_shape(fn, "translation", in.translation, {B, N, 3});
   check_shape(fn, "K", in.K, {B, 3, 3});
-  for (Index b = 0; b < B; ++b) {
-    Matrix3<T> K;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) K(i, j) = in.K(b, i, j);
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(K, fn, name.c_str());
-    for (Index k = 0; k < N; ++k)
-      for (int j = 0; j < 3; ++j) {
-        using std::isfinite;
-        if (!isfinite(in.translation(b, k, j))) {
-          std::ostringstream os;
-          os << "argument 'translation' must be finite, got translation[" << b << "][" << k << "][" << j
-             << "] = " << in.translation(b, k, j);
-          fail(fn, os.str());
-        }
-      }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("translation", in.translation));
   return {B, N, H, W};
 }
 
@@ -126,9 +110,7 @@ void translation_prior_sums(const TranslationPriorInputs<T>& in, LossWorkspace<T
   for (Index b = 0; b < B; ++b) {
     double* tot = &ws.totals[static_cast<std::size_t>(b * cols)];
     if (N > 0) sum_rows(ws.row_sums, b * H, H, cols, tot);
-    Matrix3<double> K;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) K(i, j) = double(in.K(b, i, j));
+    const Matrix3<double> K = read_matrix3(in.K, b).template cast<double>();
     const Matrix3<double> K_inv = intrinsics_inverse(K);
     for (Index k = 0; k < N; ++k) {
       const double* s = tot + 8 * k;
@@ -201,9 +183,7 @@ void translation_prior_loss_backward(const TranslationPriorInputs<T>& in, T grad
   // dL/dD_t(x) = sum_k M_t^k(x) r_t^k . [u, v, 1] and likewise for the warped depth.
   std::vector<double> coef(static_cast<std::size_t>(B * N * 6), 0.0);
   for (Index b = 0; b < B; ++b) {
-    Matrix3<double> K;
-    for (int i = 0; i < 3; ++i)
-      for (int j = 0; j < 3; ++j) K(i, j) = double(in.K(b, i, j));
+    const Matrix3<double> K = detail::read_matrix3(in.K, b).template cast<double>();
     const Matrix3<double> K_inv_T = intrinsics_inverse(K).transpose();
     for (Index k = 0; k < N; ++k) {
       const std::size_t i = static_cast<std::size_t>(b * N + k);
