@@ -372,13 +372,7 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
         T g_d = T(0);
         // chain (du, dv, dZ) of one sample to P, then to d and the pose sums of `slot`
         const auto chain = [&](const detail::Reprojection<T>& r, T gu, T gv, T gz, Index slot) {
-          T gP[3] = {gu / r.z, gv / r.z, T(0)};
-          if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
-          g_d += gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
-          if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
-            const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
-            detail::accumulate_pose_sums(sums + slot * 12, g, double(d), double(x), double(y));
-          }
+          g_d += detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? sums + slot * 12 : nullptr);
         };
         // background: I^iw,0 = M^0 I_s(p_s), dd(D_s(p_s), Z)
         if (e.bg.mask != T(0)) {

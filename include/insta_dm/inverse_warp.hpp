@@ -147,6 +147,21 @@ Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, 
   return reproject_pixel(f.proj, T(x), T(y), d, min_depth);
 }
 
+/// The backward of one reprojected pixel (detail/reprojection.hpp), shared by the inverse warps:
+/// from g = (dL/du, dL/dv, dL/dZ) to dL/dP (u = P_x / Z, v = P_y / Z, Z = P_z; dL/dZ is dropped
+/// where the clamp holds Z constant), added to the 12 pose sums (accumulate_pose_sums) when
+/// `pose_sums` is given and dL/dP != 0; returns dL/dd = dL/dP . q (P = d q + c).
+template <class T>
+T reprojection_backward(const Reprojection<T>& r, T gu, T gv, T gz, T d, Index x, Index y, double* pose_sums) {
+  T gP[3] = {gu / r.z, gv / r.z, T(0)};
+  if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
+  if (pose_sums && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
+    const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
+    accumulate_pose_sums(pose_sums, g, double(d), double(x), double(y));
+  }
+  return gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
+}
+
 }  // namespace detail
 
 /// Inverse warp of a batch (eq. 2). Fills out.warped and whichever of out.valid,
@@ -288,17 +303,9 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
             gv += g * s.sample_dy(plane);
           }
         }
-        // u = P_x / Z, v = P_y / Z, Z = P_z (constant where clamped)
-        T gP[3] = {gu / r.z, gv / r.z, T(0)};
-        if (!r.clamped) {
-          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
-          gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
-        }
-        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
-        if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
-          const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
-          detail::accumulate_pose_sums(acc, g, double(d), double(x), double(y));
-        }
+        const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+        const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
+        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
       }
       if (want_pose) {
         double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
