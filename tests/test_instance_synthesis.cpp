@@ -88,6 +88,36 @@ TEST_CASE("depth_inconsistency |a-b|/(a+b) and its derivatives", "[instance_synt
   CHECK(da == 0.0);
 }
 
+TEST_CASE("depth_inconsistency J_dd_ab: known values, finite differences, the deprecated pointer form", "[instance_synthesis][derivative]") {
+  Eigen::Matrix<double, 1, 2> J;
+  CHECK(depth_inconsistency<double>(3.0, 1.0, J) == Approx(0.5));
+  CHECK(J(0, 0) == Approx(2.0 * 1.0 / 16.0));
+  CHECK(J(0, 1) == Approx(-2.0 * 3.0 / 16.0));
+  const double h = 1e-6;
+  for (double a : {0.7, 2.0, 5.0})
+    for (double b : {1.1, 3.3}) {
+      depth_inconsistency<double>(a, b, J);
+      CHECK(J(0, 0) == Approx((depth_inconsistency(a + h, b) - depth_inconsistency(a - h, b)) / (2 * h)).margin(1e-8));
+      CHECK(J(0, 1) == Approx((depth_inconsistency(a, b + h) - depth_inconsistency(a, b - h)) / (2 * h)).margin(1e-8));
+    }
+  J.setConstant(7.0);
+  CHECK(depth_inconsistency<double>(0.0, 0.0, J) == 1.0);
+  CHECK(J(0, 0) == 0.0);
+  CHECK(J(0, 1) == 0.0);
+  // The deprecated raw-pointer form (a, b, dd_da, dd_db = nullptr) gives the same values, bitwise.
+  for (double a : {-1.0, 0.0, 0.7, 2.0, 5.0})
+    for (double b : {0.0, 1.1, 3.3}) {
+      double da = 9.0, db = 9.0, da_only = 9.0;
+      const double v = depth_inconsistency<double>(a, b, J);
+      CHECK(depth_inconsistency<double>(a, b, &da, &db) == v);
+      CHECK(da == J(0, 0));
+      CHECK(db == J(0, 1));
+      CHECK(depth_inconsistency<double>(a, b, &da_only) == v);
+      CHECK(da_only == J(0, 0));
+      CHECK(depth_inconsistency<float>(float(a), float(b), nullptr, nullptr) == depth_inconsistency<float>(float(a), float(b)));
+    }
+}
+
 namespace {
 
 /// Two frames with N instances: random content, one static background motion, object motions.

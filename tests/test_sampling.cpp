@@ -5,6 +5,8 @@
 #include <limits>
 #include <vector>
 
+#include <Eigen/Core>
+
 #include <insta_dm/sampling.hpp>
 
 #include "numdiff.hpp"
@@ -93,6 +95,61 @@ TEST_CASE("coordinate gradient matches finite differences", "[sampling][derivati
       for (int c = 0; c < 3; ++c) CHECK(dy[c] == Approx((op[c] - om[c]) / (2 * h)).margin(1e-8));
     }
   }
+}
+
+TEST_CASE("coordinate Jacobian J_out_xy matches finite differences", "[sampling][derivative]") {
+  Rng rng(23);
+  Tensor<double, 3> img({3, 5, 6});
+  for (auto& v : img.storage()) v = rng.uniform(-1, 1);
+  for (Padding p : {Padding::zeros, Padding::border}) {
+    for (int i = 0; i < 40; ++i) {
+      const double x = std::floor(rng.uniform(-1, 6)) + rng.uniform(0.1, 0.9);
+      const double y = std::floor(rng.uniform(-1, 5)) + rng.uniform(0.1, 0.9);
+      double out[3], op[3], om[3];
+      Eigen::Matrix<double, Eigen::Dynamic, 2> J(3, 2);
+      bilinear_sample<double>(img.cview(), x, y, p, out, J);
+      const double h = 1e-6;
+      bilinear_sample<double>(img.cview(), x + h, y, p, op);
+      bilinear_sample<double>(img.cview(), x - h, y, p, om);
+      for (int c = 0; c < 3; ++c) CHECK(J(c, 0) == Approx((op[c] - om[c]) / (2 * h)).margin(1e-8));
+      bilinear_sample<double>(img.cview(), x, y + h, p, op);
+      bilinear_sample<double>(img.cview(), x, y - h, p, om);
+      for (int c = 0; c < 3; ++c) CHECK(J(c, 1) == Approx((op[c] - om[c]) / (2 * h)).margin(1e-8));
+    }
+  }
+}
+
+TEST_CASE("J_out_xy: known values on the ramp, wrong row count, the deprecated pointer form", "[sampling]") {
+  const auto img = ramp();
+  double out[2];
+  Eigen::Matrix<double, Eigen::Dynamic, 2> J(2, 2);
+  bilinear_sample<double>(img.cview(), 1.25, 0.5, Padding::zeros, out, J);
+  CHECK(out[0] == Approx(6.25));
+  CHECK(J(0, 0) == Approx(1.0));
+  CHECK(J(0, 1) == Approx(10.0));
+  CHECK(J(1, 0) == Approx(-1.0));
+  CHECK(J(1, 1) == Approx(-10.0));
+  Eigen::Matrix<double, Eigen::Dynamic, 2> J3(3, 2);
+  CHECK_THROWS_WITH(bilinear_sample<double>(img.cview(), 1.0, 1.0, Padding::zeros, out, J3),
+                    "bilinear_sample: argument 'J_out_xy' has 3 rows, expected C = 2");
+  // The deprecated raw-pointer form (out, d_out_dx, d_out_dy = nullptr): the columns of J, bitwise.
+  for (Padding p : {Padding::zeros, Padding::border})
+    for (double x : {-0.5, 0.3, 1.25, 3.0})
+      for (double y : {-0.2, 0.5, 1.75}) {
+        double o1[2], o2[2], dx[2] = {9, 9}, dy[2] = {9, 9}, dx_only[2] = {9, 9};
+        bilinear_sample<double>(img.cview(), x, y, p, o1, J);
+        bilinear_sample<double>(img.cview(), x, y, p, o2, dx, dy);
+        for (int c = 0; c < 2; ++c) {
+          CHECK(o2[c] == o1[c]);
+          CHECK(dx[c] == J(c, 0));
+          CHECK(dy[c] == J(c, 1));
+        }
+        bilinear_sample<double>(img.cview(), x, y, p, o2, dx_only);
+        CHECK(dx_only[0] == J(0, 0));
+        CHECK(dx_only[1] == J(1, 0));
+        bilinear_sample<double>(img.cview(), x, y, p, o2, nullptr, nullptr);
+        CHECK(o2[0] == o1[0]);
+      }
 }
 
 TEST_CASE("the adjoint is the transpose: <S(I), g> = <I, S^T(g)>", "[sampling][derivative]") {

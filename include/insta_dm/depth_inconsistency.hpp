@@ -7,31 +7,46 @@
 #include <array>
 #include <cmath>
 
+#include <Eigen/Core>
+
 #include "detail/check.hpp"
 #include "parallel.hpp"
+#include "se3.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
 
 /// min(|a - b| / (a + b), 1) where a + b > 0; 1 where a + b <= 0 (maximally inconsistent: e.g. a
 /// sample outside the source, a = 0, with b = 0); NaN if a or b is NaN. For positive depths the
-/// value lies in [0, 1) and the clamp (the reference's) is inactive. If given, *dd_da and *dd_db
-/// get the partial derivatives: 2 sign(a - b) b / (a + b)^2 and -2 sign(a - b) a / (a + b)^2, and 0
-/// where the value is 1 by the clamp or by a + b <= 0 (sign(0) = 0).
+/// value lies in [0, 1) and the clamp (the reference's) is inactive.
+/// @param[out] J_dd_ab d dd / d(a, b) (1x2): [2 sign(a - b) b, -2 sign(a - b) a] / (a + b)^2, and 0
+///   where the value is 1 by the clamp or by a + b <= 0 (sign(0) = 0).
 template <class T>
-T depth_inconsistency(T a, T b, T* dd_da = nullptr, T* dd_db = nullptr) {
+T depth_inconsistency(T a, T b, OptionalJacobian<T, 1, 2> J_dd_ab = std::nullopt) {
   using std::abs;
   const T s = a + b;
-  if (dd_da) *dd_da = T(0);
-  if (dd_db) *dd_db = T(0);
+  if (J_dd_ab) J_dd_ab->setZero();
   if (!(s > T(0))) return s == s ? T(1) : s;  // NaN stays NaN
   const T q = abs(a - b) / s;
   if (q > T(1)) return T(1);
   const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
   const T g = T(2) * sign / (s * s);
-  if (dd_da) *dd_da = g * b;
-  if (dd_db) *dd_db = -g * a;
+  if (J_dd_ab) {
+    (*J_dd_ab)(0, 0) = g * b;
+    (*J_dd_ab)(0, 1) = -g * a;
+  }
   return q;
+}
+
+/// Deprecated: the raw-pointer form of depth_inconsistency above (*dd_da, *dd_db: the two entries
+/// of J_dd_ab, each filled when not null). Kept for existing callers; new code passes J_dd_ab.
+template <class T>
+T depth_inconsistency(T a, T b, T* dd_da, T* dd_db = nullptr) {
+  Eigen::Matrix<T, 1, 2> J;
+  const T v = depth_inconsistency<T>(a, b, J);
+  if (dd_da) *dd_da = J(0, 0);
+  if (dd_db) *dd_db = J(0, 1);
+  return v;
 }
 
 namespace detail {
@@ -69,9 +84,7 @@ void depth_inconsistency(const TensorView<const T, 4>& depth_a, const TensorView
     const Index b = r / H, y = r % H;
     for (Index x = 0; x < W; ++x) {
       const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
-      T da, db;
-      out(b, 0, y, x) =
-          m != T(0) ? m * depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db) : T(0);
+      out(b, 0, y, x) = m != T(0) ? m * depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x)) : T(0);
     }
   }
 }
@@ -97,10 +110,11 @@ void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const T
       const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
       T da = T(0), db = T(0);
       if (m != T(0)) {
-        depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), &da, &db);
+        Eigen::Matrix<T, 1, 2> J_dd_ab;
+        depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), J_dd_ab);
         const T g = m * grad_out(b, 0, y, x);
-        da *= g;
-        db *= g;
+        da = J_dd_ab(0, 0) * g;
+        db = J_dd_ab(0, 1) * g;
       }
       if (grad_a.defined()) grad_a(b, 0, y, x) = da;
       if (grad_b.defined()) grad_b(b, 0, y, x) = db;

@@ -195,7 +195,10 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
                                             opt.padding);
     bg.a = sd.sample(&in.source_depth(b, 0, 0, 0));
     bg.b = bg.r.z;
-    bg.dd = depth_inconsistency(bg.a, bg.b, &bg.dd_da, &bg.dd_db);
+    Eigen::Matrix<T, 1, 2> J_dd_ab;
+    bg.dd = depth_inconsistency<T>(bg.a, bg.b, J_dd_ab);
+    bg.dd_da = J_dd_ab(0, 0);
+    bg.dd_db = J_dd_ab(0, 1);
     e.incons += bg.mask * bg.dd;
   }
   for (Index k = 0; k < N; ++k) {
@@ -218,16 +221,20 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
                                               opt.padding);
       s.a = sd.sample(&in.warped_depth(b, 0, 0, 0));
       s.b = s.r.z;
-      s.dd = depth_inconsistency(s.a, s.b, &s.dd_da, &s.dd_db);
+      Eigen::Matrix<T, 1, 2> J_dd_ab;
+      s.dd = depth_inconsistency<T>(s.a, s.b, J_dd_ab);
+      s.dd_da = J_dd_ab(0, 0);
+      s.dd_db = J_dd_ab(0, 1);
       e.incons += s.mask * s.dd;
     }
   }
 }
 
-/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
-/// its derivatives along u and v.
+/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw).
+/// @param[out] J_value_uv d value / d(u, v) (1x2)
 template <class T>
-T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image, T* du = nullptr, T* dv = nullptr) {
+T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
+                OptionalJacobian<T, 1, 2> J_value_uv = std::nullopt) {
   T v = T(0), gu = T(0), gv = T(0);
   for (int i = 0; i < 4; ++i) {
     const T mi = mask[s.offset[i]] * image[s.offset[i]];
@@ -235,8 +242,10 @@ T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image, T* d
     gu += s.dweight_dx[i] * mi;
     gv += s.dweight_dy[i] * mi;
   }
-  if (du) *du = gu;
-  if (dv) *dv = gv;
+  if (J_value_uv) {
+    (*J_value_uv)(0, 0) = gu;
+    (*J_value_uv)(0, 1) = gv;
+  }
   return v;
 }
 
@@ -422,10 +431,10 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
                                 : s.s;
             for (Index c = 0; c < C; ++c) {
               const T g = g_rec(b, c, y, x);
-              T du, dv;
-              detail::masked_sample(s.s, mask, &in.warped_image(b, c, 0, 0), &du, &dv);
-              gu += g * du;
-              gv += g * dv;
+              Eigen::Matrix<T, 1, 2> J_value_uv;
+              detail::masked_sample<T>(s.s, mask, &in.warped_image(b, c, 0, 0), J_value_uv);
+              gu += g * J_value_uv(0, 0);
+              gv += g * J_value_uv(0, 1);
               if (grad_in.warped_image.defined()) {
                 T* plane = &grad_in.warped_image(b, c, 0, 0);
                 for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.s.offset[t]] * g;

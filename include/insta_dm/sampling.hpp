@@ -14,8 +14,13 @@
 
 #include <algorithm>
 #include <cmath>
+#include <string>
 
+#include <Eigen/Core>
+
+#include "detail/check.hpp"
 #include "modes.hpp"
+#include "se3.hpp"
 #include "tensor.hpp"
 
 namespace insta_dm {
@@ -113,16 +118,36 @@ BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index s
 }
 
 /// Samples every channel of `image` (C, H, W) at (x, y): out[c] = I_c(x, y).
-/// @param[out] d_out_dx, d_out_dy  if not null, C values each: d I_c / dx, d I_c / dy.
+/// @param[out] J_out_xy d out / d(x, y) (C x 2): column 0 holds d I_c / dx, column 1 d I_c / dy.
 template <class T>
 void bilinear_sample(const TensorView<const T, 3>& image, T x, T y, Padding padding, T* out,
-                     T* d_out_dx = nullptr, T* d_out_dy = nullptr) {
+                     OptionalJacobian<T, Eigen::Dynamic, 2> J_out_xy = std::nullopt) {
+  if (J_out_xy && J_out_xy->rows() != image.size(0))
+    detail::fail("bilinear_sample", "argument 'J_out_xy' has " + std::to_string(J_out_xy->rows()) +
+                                        " rows, expected C = " + std::to_string(image.size(0)));
   const auto s = bilinear_stencil(x, y, image.size(1), image.size(2), image.stride(1), image.stride(2), padding);
   for (Index c = 0; c < image.size(0); ++c) {
     const T* plane = image.data() + c * image.stride(0);
     out[c] = s.sample(plane);
-    if (d_out_dx) d_out_dx[c] = s.sample_dx(plane);
-    if (d_out_dy) d_out_dy[c] = s.sample_dy(plane);
+    if (J_out_xy) {
+      (*J_out_xy)(c, 0) = s.sample_dx(plane);
+      (*J_out_xy)(c, 1) = s.sample_dy(plane);
+    }
+  }
+}
+
+/// Deprecated: the raw-pointer form of bilinear_sample above (d_out_dx, d_out_dy: the columns of
+/// J_out_xy, C values each, filled when not null). Kept for existing callers; new code passes
+/// J_out_xy.
+template <class T>
+void bilinear_sample(const TensorView<const T, 3>& image, T x, T y, Padding padding, T* out, T* d_out_dx,
+                     T* d_out_dy = nullptr) {
+  if (!d_out_dx && !d_out_dy) return bilinear_sample<T>(image, x, y, padding, out);
+  Eigen::Matrix<T, Eigen::Dynamic, 2> J(image.size(0), 2);
+  bilinear_sample<T>(image, x, y, padding, out, J);
+  for (Index c = 0; c < image.size(0); ++c) {
+    if (d_out_dx) d_out_dx[c] = J(c, 0);
+    if (d_out_dy) d_out_dy[c] = J(c, 1);
   }
 }
 
