@@ -105,6 +105,53 @@ TEST_CASE("pose_inverse and pose_compose are exact inverses and compose like mat
   }
 }
 
+TEST_CASE("RigidMotion: known answers for apply, compose, inverse; agrees with the 6-vector forms", "[se3][convention]") {
+  const double q = std::acos(-1.0) / 2;  // a quarter turn about z: x -> y
+  RigidMotion<double> A;
+  A.R = rotation_z(q);
+  A.t = Vector3<double>(1, 0, 0);
+  RigidMotion<double> B;
+  B.t = Vector3<double>(0, 2, 0);
+  CHECK(RigidMotion<double>{}.R == Matrix3<double>::Identity());  // default: the identity motion
+  CHECK(RigidMotion<double>{}.t == Vector3<double>::Zero());
+  const Vector3<double> x(1, 0, 0);
+  CHECK((A * x - Vector3<double>(1, 1, 0)).norm() < 1e-15);  // R x + t = (0, 1, 0) + (1, 0, 0)
+  // (A * B)(x) = A(B(x)): B(x) = (1, 2, 0), A of it = (-2, 1, 0) + (1, 0, 0)
+  CHECK(((A * B) * x - Vector3<double>(-1, 1, 0)).norm() < 1e-15);
+  CHECK(((A * B) * x - A * (B * x)).norm() < 1e-15);
+  // A^-1(y) = R^T (y - t): A^-1(1, 1, 0) = Rz(-q) (0, 1, 0) = (1, 0, 0)
+  CHECK((A.inverse() * Vector3<double>(1, 1, 0) - x).norm() < 1e-15);
+  const RigidMotion<double> I = A.inverse() * A;
+  CHECK((I.R - Matrix3<double>::Identity()).norm() < 1e-15);
+  CHECK(I.t.norm() < 1e-15);
+  // matrix / from_matrix, and the 6-vector pose: xi = [t, 0, 0, q] for A
+  Vector6<double> xi_A;
+  xi_A << 1, 0, 0, 0, 0, q;
+  CHECK((A.pose_vector() - xi_A).norm() < 1e-15);
+  CHECK((RigidMotion<double>::from_pose_vector(xi_A).matrix() - A.matrix()).norm() < 1e-15);
+  const Matrix34<double> M = A.matrix();
+  CHECK(M.leftCols<3>() == A.R);
+  CHECK(M.col(3) == A.t);
+  CHECK(RigidMotion<double>::from_matrix(M).R == A.R);
+  CHECK(RigidMotion<double>::from_matrix(M).t == A.t);
+  Rng rng(31);
+  for (int i = 0; i < 50; ++i) {
+    Vector6<double> a, b;
+    a << rng.vector<3>(-2, 2), rng.vector<3>(-1.2, 1.2);
+    b << rng.vector<3>(-2, 2), rng.vector<3>(-1.2, 1.2);
+    const auto Ma = RigidMotion<double>::from_pose_vector(a), Mb = RigidMotion<double>::from_pose_vector(b);
+    CHECK((Ma.matrix() - pose_vec2mat<double>(a)).norm() == 0.0);
+    CHECK((Ma.pose_vector() - a).norm() < 1e-12);
+    CHECK(((Mb * Ma).pose_vector() - pose_compose<double>(b, a)).norm() < 1e-12);
+    CHECK((Ma.inverse().pose_vector() - pose_inverse<double>(a)).norm() < 1e-12);
+    const Vector3<double> X = rng.vector<3>(-5, 5);
+    CHECK((Ma * X - transform_point<double>(a, X)).norm() < 1e-12);
+  }
+  // float instantiation
+  const auto Af = RigidMotion<float>::from_pose_vector(xi_A.cast<float>());
+  CHECK((Af * Vector3<float>(1, 0, 0) - Vector3<float>(1, 1, 0)).norm() < 1e-6f);
+}
+
 TEST_CASE("euler2mat Jacobian: finite differences and dual numbers", "[se3][derivative]") {
   Rng rng(4);
   for (int i = 0; i < 20; ++i) {

@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <functional>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include <insta_dm/inverse_warp.hpp>
@@ -667,4 +668,19 @@ TEST_CASE("synthetic: the generator's random stream and textures are determinist
     CHECK(n >= 0.0);
     CHECK(n <= 1.0);
   }
+}
+
+TEST_CASE("synthetic::RigidTransform is the library's rigid motion (se3.hpp), kept as an alias", "[synthetic][se3]") {
+  STATIC_REQUIRE(std::is_same<insta_dm::synthetic::RigidTransform, insta_dm::RigidMotion<double>>::value);
+  // The operations the scenes and examples/train use, through the old name.
+  RigidTransform T;
+  T.R = insta_dm::rotation_y(0.3);
+  T.t = Vec(1, -2, 3);
+  const RigidTransform U = RigidTransform::from_matrix(T.matrix());
+  CHECK(U.R == T.R);
+  CHECK(U.t == T.t);
+  const RigidTransform I = T.inverse() * T;
+  CHECK((I.R - Eigen::Matrix3d::Identity()).norm() < 1e-15);
+  CHECK(I.t.norm() < 1e-15);
+  CHECK((RigidTransform::from_pose_vector(T.pose_vector()).matrix() - T.matrix()).norm() < 1e-12);
 }

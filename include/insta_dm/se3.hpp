@@ -169,6 +169,38 @@ Vector6<T> pose_mat2vec(const Matrix34<T>& P) {
   return xi;
 }
 
+/// A rigid motion X_b = R X_a + t as a rotation matrix and a translation: the form to compose,
+/// invert and apply motions in (the 6-vector pose above is the form the networks regress).
+/// R is assumed orthonormal (inverse() uses R^T). Compose as P_{a->c} = P_{b->c} * P_{a->b}.
+template <class T>
+struct RigidMotion {
+  Matrix3<T> R = Matrix3<T>::Identity();
+  Vector3<T> t = Vector3<T>::Zero();
+
+  /// R x + t
+  Vector3<T> operator*(const Vector3<T>& x) const { return R * x + t; }
+  /// (this * other)(x) = this(other(x)): R = R_this R_other, t = R_this t_other + t_this.
+  RigidMotion operator*(const RigidMotion& o) const { return {R * o.R, R * o.t + t}; }
+  /// [R^T | -R^T t]
+  RigidMotion inverse() const {
+    const Matrix3<T> Rt = R.transpose();
+    return {Rt, -Rt * t};
+  }
+  /// [R | t] as 3x4.
+  Matrix34<T> matrix() const {
+    Matrix34<T> M;
+    M.template leftCols<3>() = R;
+    M.col(3) = t;
+    return M;
+  }
+  static RigidMotion from_matrix(const Matrix34<T>& M) { return {M.template leftCols<3>(), M.col(3)}; }
+  /// The pose vector xi = [tx, ty, tz, rx, ry, rz] of this motion (pose_mat2vec; mat2euler's
+  /// gimbal branch applies).
+  Vector6<T> pose_vector() const { return pose_mat2vec<T>(matrix()); }
+  /// The motion of a pose vector (pose_vec2mat).
+  static RigidMotion from_pose_vector(const Vector6<T>& xi) { return from_matrix(pose_vec2mat<T>(xi)); }
+};
+
 /// Y = R X + t, the point X of camera a seen from camera b for xi = P_{a->b}.
 /// @param[out] J_Y_pose dY/dxi (3x6)   @param[out] J_Y_X dY/dX (3x3) = R
 template <class T>

@@ -44,30 +44,9 @@
 
 namespace insta_dm::synthetic {
 
-/// A rigid transform X_dst = R X_src + t (R orthonormal), in double.
-struct RigidTransform {
-  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
-  Eigen::Vector3d t = Eigen::Vector3d::Zero();
-
-  Eigen::Vector3d operator*(const Eigen::Vector3d& x) const { return R * x + t; }
-  /// (this * other)(x) = this(other(x))
-  RigidTransform operator*(const RigidTransform& o) const { return {R * o.R, R * o.t + t}; }
-  RigidTransform inverse() const {
-    const Eigen::Matrix3d Rt = R.transpose();
-    return {Rt, -Rt * t};
-  }
-  /// [R | t] as 3x4.
-  Eigen::Matrix<double, 3, 4> matrix() const {
-    Eigen::Matrix<double, 3, 4> M;
-    M.leftCols<3>() = R;
-    M.col(3) = t;
-    return M;
-  }
-  static RigidTransform from_matrix(const Eigen::Matrix<double, 3, 4>& M) { return {M.leftCols<3>(), M.col(3)}; }
-  /// The library's pose vector [tx, ty, tz, rx, ry, rz] (R = Rx Ry Rz) of this transform.
-  Vector6<double> pose_vector() const { return pose_mat2vec<double>(matrix()); }
-  static RigidTransform from_pose_vector(const Vector6<double>& xi) { return from_matrix(pose_vec2mat<double>(xi)); }
-};
+/// A rigid transform X_dst = R X_src + t (R orthonormal), in double: the library's RigidMotion
+/// (se3.hpp), under the name the scenes, their users and examples/train have always used.
+using RigidTransform = RigidMotion<double>;
 
 enum class ObjectClass : std::uint8_t { car = 1, pedestrian = 2 };
 enum class MotionKind : std::uint8_t { parked = 0, moving = 1, with_camera = 2 };
