@@ -148,13 +148,8 @@ inline void atomic_max(std::atomic<std::uint64_t>& a, std::uint64_t v) {
 /// Validates the inputs; returns {B, C, H, W, N, alpha}.
 template <class T>
 std::array<Index, 6> check_forward_warp_inputs(const char* fn, const ForwardWarpInputs<T>& in, const Options& opt) {
-  check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
-  const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
-  if (B < 1 || C < 1 || H < 1 || W < 1)
-    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(in.image.shape()));
-  check_shape(fn, "depth", in.depth, {B, 1, H, W});
-  check_shape(fn, "pose", in.pose, {B, 6});
-  check_shape(fn, "K", in.K, {B, 3, 3});
+  const auto dims = check_warp_batch(fn, in.image, in.depth, in.pose, in.K);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   check_optional_shape(fn, "masks", in.masks, {B, kAny, H, W});
   check_positive_finite(fn, "min_depth", opt.min_depth);
   if (opt.upsample < 1 || opt.upsample > 8)

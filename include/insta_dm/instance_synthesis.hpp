@@ -175,6 +175,21 @@ struct PixelEvaluation {
   T incons = T(0);  // Ddiff
 };
 
+/// dd(a, b) of one sample (eq. 18): a = `depth` at p_s, read with the sample's stencil when `depth`
+/// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
+template <class T>
+void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
+                          const TensorView<const T, 4>& stencil_map, Index b, Index H, Index W, Padding padding) {
+  const bool same = depth.stride(2) == stencil_map.stride(2) && depth.stride(3) == stencil_map.stride(3);
+  const auto sd = same ? s.s : bilinear_stencil(s.r.u, s.r.v, H, W, depth.stride(2), depth.stride(3), padding);
+  s.a = sd.sample(&depth(b, 0, 0, 0));
+  s.b = s.r.z;
+  Eigen::Matrix<T, 1, 2> J_dd_ab;
+  s.dd = depth_inconsistency<T>(s.a, s.b, J_dd_ab);
+  s.dd_da = J_dd_ab(0, 0);
+  s.dd_db = J_dd_ab(0, 1);
+}
+
 template <class T>
 void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, const Options& opt,
                     Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e) {
@@ -188,17 +203,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
   e.valid = opt.background_validity == BackgroundValidity::mask || in_view ? bg.mask : T(0);
   e.incons = T(0);
   if (bg.mask != T(0)) {
-    const bool same = in.source_depth.stride(2) == in.source_image.stride(2) &&
-                      in.source_depth.stride(3) == in.source_image.stride(3);
-    const auto sd = same ? bg.s
-                         : bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_depth.stride(2), in.source_depth.stride(3),
-                                            opt.padding);
-    bg.a = sd.sample(&in.source_depth(b, 0, 0, 0));
-    bg.b = bg.r.z;
-    Eigen::Matrix<T, 1, 2> J_dd_ab;
-    bg.dd = depth_inconsistency<T>(bg.a, bg.b, J_dd_ab);
-    bg.dd_da = J_dd_ab(0, 0);
-    bg.dd_db = J_dd_ab(0, 1);
+    sample_inconsistency(bg, in.source_depth, in.source_image, b, H, W, opt.padding);
     e.incons += bg.mask * bg.dd;
   }
   for (Index k = 0; k < N; ++k) {
@@ -214,17 +219,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
     s.mask = round_sampled_mask(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
     e.valid += s.mask;
     if (s.mask != T(0)) {
-      const bool same = in.warped_depth.stride(2) == in.warped_masks.stride(2) &&
-                        in.warped_depth.stride(3) == in.warped_masks.stride(3);
-      const auto sd = same ? s.s
-                           : bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2), in.warped_depth.stride(3),
-                                              opt.padding);
-      s.a = sd.sample(&in.warped_depth(b, 0, 0, 0));
-      s.b = s.r.z;
-      Eigen::Matrix<T, 1, 2> J_dd_ab;
-      s.dd = depth_inconsistency<T>(s.a, s.b, J_dd_ab);
-      s.dd_da = J_dd_ab(0, 0);
-      s.dd_db = J_dd_ab(0, 1);
+      sample_inconsistency(s, in.warped_depth, in.warped_masks, b, H, W, opt.padding);
       e.incons += s.mask * s.dd;
     }
   }

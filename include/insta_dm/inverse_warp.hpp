@@ -108,13 +108,8 @@ namespace detail {
 template <class T>
 std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarpInputs<T>& in,
                                                const Options& opt) {
-  check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
-  const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
-  if (B < 1 || C < 1 || H < 1 || W < 1)
-    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(in.image.shape()));
-  check_shape(fn, "depth", in.depth, {B, 1, H, W});
-  check_shape(fn, "pose", in.pose, {B, 6});
-  check_shape(fn, "K", in.K, {B, 3, 3});
+  const auto dims = check_warp_batch(fn, in.image, in.depth, in.pose, in.K);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   check_optional_shape(fn, "ref_map", in.ref_map, {B, kAny, H, W});
   const Index Cr = in.ref_map.defined() ? in.ref_map.size(1) : 0;
   check_positive_finite(fn, "min_depth", opt.min_depth);

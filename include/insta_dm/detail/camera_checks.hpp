@@ -2,6 +2,7 @@
 // per-image checks every warp and loss runs on them, with the messages of detail/check.hpp.
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <sstream>
 #include <string>
@@ -65,6 +66,22 @@ void check_finite_image(const char* fn, const FiniteParameter<T, N>& p, Index b)
       }
       fail(fn, os.str());
     }
+}
+
+/// The shapes every warp checks first: image (B, C, H, W) non-empty, depth (B, 1, H, W), pose (B, 6),
+/// K (B, 3, 3). Returns {B, C, H, W}.
+template <class T>
+std::array<Index, 4> check_warp_batch(const char* fn, const TensorView<const T, 4>& image,
+                                      const TensorView<const T, 4>& depth, const TensorView<const T, 2>& pose,
+                                      const TensorView<const T, 3>& K) {
+  check_shape(fn, "image", image, {kAny, kAny, kAny, kAny});
+  const Index B = image.size(0), C = image.size(1), H = image.size(2), W = image.size(3);
+  if (B < 1 || C < 1 || H < 1 || W < 1)
+    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(image.shape()));
+  check_shape(fn, "depth", depth, {B, 1, H, W});
+  check_shape(fn, "pose", pose, {B, 6});
+  check_shape(fn, "K", K, {B, 3, 3});
+  return {B, C, H, W};
 }
 
 /// The per-image camera checks of a batch, image by image: K[b] of the (B, 3, 3) view K is valid

@@ -60,6 +60,22 @@ void photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 
   for (Index x = 0; x < W; ++x) pe[x] /= T(C);
 }
 
+/// f(b, y, pe) for every row y of every image b, in parallel over the rows, with pe the row's
+/// photometric error (photometric_row, given the SSIM map S) in a per-thread buffer of ws.
+template <class T, class F>
+void for_each_photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih,
+                              const TensorView<T, 4>& S, LossWorkspace<T>& ws, const Options& opt, const F& f) {
+  const Index B = I.size(0), H = I.size(2), W = I.size(3);
+  const T gamma = static_cast<T>(opt.ssim_gamma);
+  reserve_rows(ws, W);
+  INSTA_DM_OMP(parallel for schedule(static))
+  for (Index r = 0; r < B * H; ++r) {
+    T* pe = thread_row(ws, W);
+    photometric_row(I, Ih, S, r / H, r % H, opt.photometric, gamma, pe);
+    f(r / H, r % H, pe);
+  }
+}
+
 /// The backward of the photometric map: gpe = dL/dpe (B, 1, H, W) to the image gradients. The SSIM
 /// map is computed on the way (for the reference form's clamp) and, when ssim_out is defined, kept.
 template <class T>
@@ -108,15 +124,9 @@ void photometric_error(const TensorView<const T, 4>& target, const TensorView<co
   detail::check_gamma<T>(fn, opt);
   const TensorView<T, 4> S = detail::workspace_view(ws.ssim_map, B, C, H, W);
   ssim<T>(target, synthesized, S, ws.ssim);
-  const T gamma = static_cast<T>(opt.ssim_gamma);
-  detail::reserve_rows(ws, W);
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    T* pe = detail::thread_row(ws, W);
-    detail::photometric_row(target, synthesized, S, b, y, opt.photometric, gamma, pe);
+  detail::for_each_photometric_row(target, synthesized, S, ws, opt, [&](Index b, Index y, const T* pe) {
     for (Index x = 0; x < W; ++x) out(b, 0, y, x) = pe[x];
-  }
+  });
 }
 
 /// The backward of photometric_error: from grad_out = dL/dpe (B, 1, H, W) to the gradients of the
@@ -279,15 +289,9 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
   }
   // ... and dL_r/dV = E pe / sum(E M).
   if (!grad_in.weight.defined()) return;
-  const T gamma = static_cast<T>(opt.ssim_gamma);
-  detail::reserve_rows(ws, W);
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    T* pe = detail::thread_row(ws, W);
-    detail::photometric_row(in.target, in.synthesized, S, b, y, opt.photometric, gamma, pe);
+  detail::for_each_photometric_row(in.target, in.synthesized, S, ws, opt, [&](Index b, Index y, const T* pe) {
     for (Index x = 0; x < W; ++x) grad_in.weight(b, 0, y, x) = counts(b, y, x) ? scale * pe[x] : T(0);
-  }
+  });
 }
 
 }  // namespace insta_dm
