@@ -16,6 +16,28 @@
 
 namespace insta_dm {
 
+namespace detail {
+
+/// The value of depth_inconsistency below and its two partial derivatives (always written): the
+/// kernel both public forms and the synthesis loops call.
+template <class T>
+T depth_inconsistency_partials(T a, T b, T& dd_da, T& dd_db) {
+  using std::abs;
+  const T s = a + b;
+  dd_da = T(0);
+  dd_db = T(0);
+  if (!(s > T(0))) return s == s ? T(1) : s;  // NaN stays NaN
+  const T q = abs(a - b) / s;
+  if (q > T(1)) return T(1);
+  const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
+  const T g = T(2) * sign / (s * s);
+  dd_da = g * b;
+  dd_db = -g * a;
+  return q;
+}
+
+}  // namespace detail
+
 /// min(|a - b| / (a + b), 1) where a + b > 0; 1 where a + b <= 0 (maximally inconsistent: e.g. a
 /// sample outside the source, a = 0, with b = 0); NaN if a or b is NaN. For positive depths the
 /// value lies in [0, 1) and the clamp (the reference's) is inactive.
@@ -23,29 +45,23 @@ namespace insta_dm {
 ///   where the value is 1 by the clamp or by a + b <= 0 (sign(0) = 0).
 template <class T>
 T depth_inconsistency(T a, T b, OptionalJacobian<T, 1, 2> J_dd_ab = std::nullopt) {
-  using std::abs;
-  const T s = a + b;
-  if (J_dd_ab) J_dd_ab->setZero();
-  if (!(s > T(0))) return s == s ? T(1) : s;  // NaN stays NaN
-  const T q = abs(a - b) / s;
-  if (q > T(1)) return T(1);
-  const T sign = a > b ? T(1) : (a < b ? T(-1) : T(0));
-  const T g = T(2) * sign / (s * s);
+  T dd_da, dd_db;
+  const T v = detail::depth_inconsistency_partials(a, b, dd_da, dd_db);
   if (J_dd_ab) {
-    (*J_dd_ab)(0, 0) = g * b;
-    (*J_dd_ab)(0, 1) = -g * a;
+    (*J_dd_ab)(0, 0) = dd_da;
+    (*J_dd_ab)(0, 1) = dd_db;
   }
-  return q;
+  return v;
 }
 
 /// Deprecated: the raw-pointer form of depth_inconsistency above (*dd_da, *dd_db: the two entries
 /// of J_dd_ab, each filled when not null). Kept for existing callers; new code passes J_dd_ab.
 template <class T>
 T depth_inconsistency(T a, T b, T* dd_da, T* dd_db = nullptr) {
-  Eigen::Matrix<T, 1, 2> J;
-  const T v = depth_inconsistency<T>(a, b, J);
-  if (dd_da) *dd_da = J(0, 0);
-  if (dd_db) *dd_db = J(0, 1);
+  T da, db;
+  const T v = detail::depth_inconsistency_partials(a, b, da, db);
+  if (dd_da) *dd_da = da;
+  if (dd_db) *dd_db = db;
   return v;
 }
 
@@ -110,11 +126,10 @@ void depth_inconsistency_backward(const TensorView<const T, 4>& depth_a, const T
       const T m = mask.defined() ? mask(b, 0, y, x) : T(1);
       T da = T(0), db = T(0);
       if (m != T(0)) {
-        Eigen::Matrix<T, 1, 2> J_dd_ab;
-        depth_inconsistency<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), J_dd_ab);
+        detail::depth_inconsistency_partials<T>(depth_a(b, 0, y, x), depth_b(b, 0, y, x), da, db);
         const T g = m * grad_out(b, 0, y, x);
-        da = J_dd_ab(0, 0) * g;
-        db = J_dd_ab(0, 1) * g;
+        da *= g;
+        db *= g;
       }
       if (grad_a.defined()) grad_a(b, 0, y, x) = da;
       if (grad_b.defined()) grad_b(b, 0, y, x) = db;

@@ -184,10 +184,7 @@ void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth
   const auto sd = same ? s.s : bilinear_stencil(s.r.u, s.r.v, H, W, depth.stride(2), depth.stride(3), padding);
   s.a = sd.sample(&depth(b, 0, 0, 0));
   s.b = s.r.z;
-  Eigen::Matrix<T, 1, 2> J_dd_ab;
-  s.dd = depth_inconsistency<T>(s.a, s.b, J_dd_ab);
-  s.dd_da = J_dd_ab(0, 0);
-  s.dd_db = J_dd_ab(0, 1);
+  s.dd = depth_inconsistency_partials<T>(s.a, s.b, s.dd_da, s.dd_db);
 }
 
 template <class T>
