@@ -33,6 +33,7 @@
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "inverse_warp.hpp"
@@ -147,13 +148,8 @@ inline void atomic_max(std::atomic<std::uint64_t>& a, std::uint64_t v) {
 /// Validates the inputs; returns {B, C, H, W, N, alpha}.
 template <class T>
 std::array<Index, 6> check_forward_warp_inputs(const char* fn, const ForwardWarpInputs<T>& in, const Options& opt) {
-  check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
-  const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
-  if (B < 1 || C < 1 || H < 1 || W < 1)
-    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(in.image.shape()));
-  check_shape(fn, "depth", in.depth, {B, 1, H, W});
-  check_shape(fn, "pose", in.pose, {B, 6});
-  check_shape(fn, "K", in.K, {B, 3, 3});
+  const auto dims = check_warp_batch(fn, in.image, in.depth, in.pose, in.K);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   check_optional_shape(fn, "masks", in.masks, {B, kAny, H, W});
   check_positive_finite(fn, "min_depth", opt.min_depth);
   if (opt.upsample < 1 || opt.upsample > 8)
@@ -161,18 +157,7 @@ std::array<Index, 6> check_forward_warp_inputs(const char* fn, const ForwardWarp
   const Index alpha = opt.upsample;
   if (alpha * alpha * H * W >= Index(1) << 31)
     fail(fn, "the upsampled grid alpha^2 H W = " + std::to_string(alpha * alpha * H * W) + " must be < 2^31");
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int k = 0; k < 6; ++k) {
-      using std::isfinite;
-      if (!isfinite(in.pose(b, k))) {
-        std::ostringstream os;
-        os << "argument 'pose' must be finite, got pose[" << b << "][" << k << "] = " << in.pose(b, k);
-        fail(fn, os.str());
-      }
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("pose", in.pose));
   return {B, C, H, W, in.masks.defined() ? in.masks.size(1) : 0, alpha};
 }
 

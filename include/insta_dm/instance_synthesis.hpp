@@ -36,6 +36,7 @@
 
 #include "camera.hpp"
 #include "depth_inconsistency.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "forward_warp.hpp"
@@ -174,6 +175,18 @@ struct PixelEvaluation {
   T incons = T(0);  // Ddiff
 };
 
+/// dd(a, b) of one sample (eq. 18): a = `depth` at p_s, read with the sample's stencil when `depth`
+/// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
+template <class T>
+void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
+                          const TensorView<const T, 4>& stencil_map, Index b, Index H, Index W, Padding padding) {
+  const bool same = depth.stride(2) == stencil_map.stride(2) && depth.stride(3) == stencil_map.stride(3);
+  const auto sd = same ? s.s : bilinear_stencil(s.r.u, s.r.v, H, W, depth.stride(2), depth.stride(3), padding);
+  s.a = sd.sample(&depth(b, 0, 0, 0));
+  s.b = s.r.z;
+  s.dd = depth_inconsistency_partials<T>(s.a, s.b, s.dd_da, s.dd_db);
+}
+
 template <class T>
 void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, const Options& opt,
                     Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e) {
@@ -187,14 +200,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
   e.valid = opt.background_validity == BackgroundValidity::mask || in_view ? bg.mask : T(0);
   e.incons = T(0);
   if (bg.mask != T(0)) {
-    const bool same = in.source_depth.stride(2) == in.source_image.stride(2) &&
-                      in.source_depth.stride(3) == in.source_image.stride(3);
-    const auto sd = same ? bg.s
-                         : bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_depth.stride(2), in.source_depth.stride(3),
-                                            opt.padding);
-    bg.a = sd.sample(&in.source_depth(b, 0, 0, 0));
-    bg.b = bg.r.z;
-    bg.dd = depth_inconsistency(bg.a, bg.b, &bg.dd_da, &bg.dd_db);
+    sample_inconsistency(bg, in.source_depth, in.source_image, b, H, W, opt.padding);
     e.incons += bg.mask * bg.dd;
   }
   for (Index k = 0; k < N; ++k) {
@@ -210,23 +216,17 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
     s.mask = round_sampled_mask(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
     e.valid += s.mask;
     if (s.mask != T(0)) {
-      const bool same = in.warped_depth.stride(2) == in.warped_masks.stride(2) &&
-                        in.warped_depth.stride(3) == in.warped_masks.stride(3);
-      const auto sd = same ? s.s
-                           : bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2), in.warped_depth.stride(3),
-                                              opt.padding);
-      s.a = sd.sample(&in.warped_depth(b, 0, 0, 0));
-      s.b = s.r.z;
-      s.dd = depth_inconsistency(s.a, s.b, &s.dd_da, &s.dd_db);
+      sample_inconsistency(s, in.warped_depth, in.warped_masks, b, H, W, opt.padding);
       e.incons += s.mask * s.dd;
     }
   }
 }
 
-/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
-/// its derivatives along u and v.
+/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw).
+/// @param[out] J_value_uv d value / d(u, v) (1x2)
 template <class T>
-T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image, T* du = nullptr, T* dv = nullptr) {
+T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
+                OptionalJacobian<T, 1, 2> J_value_uv = std::nullopt) {
   T v = T(0), gu = T(0), gv = T(0);
   for (int i = 0; i < 4; ++i) {
     const T mi = mask[s.offset[i]] * image[s.offset[i]];
@@ -234,8 +234,10 @@ T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image, T* d
     gu += s.dweight_dx[i] * mi;
     gv += s.dweight_dy[i] * mi;
   }
-  if (du) *du = gu;
-  if (dv) *dv = gv;
+  if (J_value_uv) {
+    (*J_value_uv)(0, 0) = gu;
+    (*J_value_uv)(0, 1) = gv;
+  }
   return v;
 }
 
@@ -266,16 +268,8 @@ std::array<Index, 5> check_instance_reconstruction_inputs(const char* fn, const 
   // read masks and image with one stencil: they must share the layout.
   if (in.warped_masks.stride(2) != in.warped_image.stride(2) || in.warped_masks.stride(3) != in.warped_image.stride(3))
     fail(fn, "arguments 'warped_image' and 'warped_masks' must have the same row and column strides");
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int j = 0; j < 6; ++j) {
-      using std::isfinite;
-      if (!isfinite(in.ego_pose(b, j))) fail(fn, "argument 'ego_pose' must be finite");
-      for (Index k = 0; k < N; ++k)
-        if (!isfinite(in.object_pose(b, k, j))) fail(fn, "argument 'object_pose' must be finite");
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("ego_pose", in.ego_pose, false),
+                      finite_parameter("object_pose", in.object_pose, false));
   return {B, C, H, W, N};
 }
 
@@ -379,13 +373,7 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
         T g_d = T(0);
         // chain (du, dv, dZ) of one sample to P, then to d and the pose sums of `slot`
         const auto chain = [&](const detail::Reprojection<T>& r, T gu, T gv, T gz, Index slot) {
-          T gP[3] = {gu / r.z, gv / r.z, T(0)};
-          if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
-          g_d += gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
-          if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
-            const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
-            detail::accumulate_pose_sums(sums + slot * 12, g, double(d), double(x), double(y));
-          }
+          g_d += detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? sums + slot * 12 : nullptr);
         };
         // background: I^iw,0 = M^0 I_s(p_s), dd(D_s(p_s), Z)
         if (e.bg.mask != T(0)) {
@@ -435,10 +423,10 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
                                 : s.s;
             for (Index c = 0; c < C; ++c) {
               const T g = g_rec(b, c, y, x);
-              T du, dv;
-              detail::masked_sample(s.s, mask, &in.warped_image(b, c, 0, 0), &du, &dv);
-              gu += g * du;
-              gv += g * dv;
+              Eigen::Matrix<T, 1, 2> J_value_uv;
+              detail::masked_sample<T>(s.s, mask, &in.warped_image(b, c, 0, 0), J_value_uv);
+              gu += g * J_value_uv(0, 0);
+              gv += g * J_value_uv(0, 1);
               if (grad_in.warped_image.defined()) {
                 T* plane = &grad_in.warped_image(b, c, 0, 0);
                 for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.s.offset[t]] * g;

@@ -18,12 +18,12 @@
 #pragma once
 
 #include <cmath>
-#include <sstream>
 #include <vector>
 
 #include <Eigen/Core>
 
 #include "camera.hpp"
+#include "detail/camera_checks.hpp"
 #include "detail/check.hpp"
 #include "detail/reprojection.hpp"
 #include "options.hpp"
@@ -77,47 +77,16 @@ struct InverseWarpWorkspace {
 
 namespace detail {
 
-template <class T>
-Matrix3<T> read_matrix3(const TensorView<const T, 3>& K, Index b) {
-  Matrix3<T> M;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j) M(i, j) = K(b, i, j);
-  return M;
-}
-
-template <class T>
-Vector6<T> read_pose(const TensorView<const T, 2>& pose, Index b) {
-  Vector6<T> xi;
-  for (int k = 0; k < 6; ++k) xi(k) = pose(b, k);
-  return xi;
-}
-
 /// Validates the inputs shared by forward and backward; returns {B, C, H, W, Cr}.
 template <class T>
 std::array<Index, 5> check_inverse_warp_inputs(const char* fn, const InverseWarpInputs<T>& in,
                                                const Options& opt) {
-  check_shape(fn, "image", in.image, {kAny, kAny, kAny, kAny});
-  const Index B = in.image.size(0), C = in.image.size(1), H = in.image.size(2), W = in.image.size(3);
-  if (B < 1 || C < 1 || H < 1 || W < 1)
-    fail(fn, "argument 'image' must be non-empty (B, C, H, W >= 1), got shape " + shape_string(in.image.shape()));
-  check_shape(fn, "depth", in.depth, {B, 1, H, W});
-  check_shape(fn, "pose", in.pose, {B, 6});
-  check_shape(fn, "K", in.K, {B, 3, 3});
+  const auto dims = check_warp_batch(fn, in.image, in.depth, in.pose, in.K);
+  const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   check_optional_shape(fn, "ref_map", in.ref_map, {B, kAny, H, W});
   const Index Cr = in.ref_map.defined() ? in.ref_map.size(1) : 0;
   check_positive_finite(fn, "min_depth", opt.min_depth);
-  for (Index b = 0; b < B; ++b) {
-    const std::string name = "K[" + std::to_string(b) + "]";
-    check_intrinsics(read_matrix3(in.K, b), fn, name.c_str());
-    for (int k = 0; k < 6; ++k) {
-      using std::isfinite;
-      if (!isfinite(in.pose(b, k))) {
-        std::ostringstream os;
-        os << "argument 'pose' must be finite, got pose[" << b << "][" << k << "] = " << in.pose(b, k);
-        fail(fn, os.str());
-      }
-    }
-  }
+  check_batch_cameras(fn, in.K, finite_parameter("pose", in.pose));
   return {B, C, H, W, Cr};
 }
 
@@ -144,6 +113,21 @@ InverseWarpFrame<T> inverse_warp_frame(const InverseWarpInputs<T>& in, Index b) 
 template <class T>
 Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, T d, T min_depth) {
   return reproject_pixel(f.proj, T(x), T(y), d, min_depth);
+}
+
+/// The backward of one reprojected pixel (detail/reprojection.hpp), shared by the inverse warps:
+/// from g = (dL/du, dL/dv, dL/dZ) to dL/dP (u = P_x / Z, v = P_y / Z, Z = P_z; dL/dZ is dropped
+/// where the clamp holds Z constant), added to the 12 pose sums (accumulate_pose_sums) when
+/// `pose_sums` is given and dL/dP != 0; returns dL/dd = dL/dP . q (P = d q + c).
+template <class T>
+T reprojection_backward(const Reprojection<T>& r, T gu, T gv, T gz, T d, Index x, Index y, double* pose_sums) {
+  T gP[3] = {gu / r.z, gv / r.z, T(0)};
+  if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
+  if (pose_sums && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
+    const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
+    accumulate_pose_sums(pose_sums, g, double(d), double(x), double(y));
+  }
+  return gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
 }
 
 }  // namespace detail
@@ -287,17 +271,9 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
             gv += g * s.sample_dy(plane);
           }
         }
-        // u = P_x / Z, v = P_y / Z, Z = P_z (constant where clamped)
-        T gP[3] = {gu / r.z, gv / r.z, T(0)};
-        if (!r.clamped) {
-          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
-          gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
-        }
-        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
-        if (want_pose && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {
-          const double g[3] = {double(gP[0]), double(gP[1]), double(gP[2])};
-          detail::accumulate_pose_sums(acc, g, double(d), double(x), double(y));
-        }
+        const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+        const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
+        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
       }
       if (want_pose) {
         double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
