@@ -515,7 +515,8 @@ struct TranslationProblem {
 
 TEST_CASE("translation prior of boxes: t_p from the mean 3-D points", "[losses][translation][known]") {
   // One instance, a 3x3 box centred on the principal point at depth 5 in the target and at depth 6
-  // in the forward-warped frame: t_p = 5 K^-1 c - 6 K^-1 c = (0, 0, -1).
+  // in the forward-warped frame: the object moved 1 away, t_p = 6 K^-1 c - 5 K^-1 c = (0, 0, 1), the
+  // translation of P^k_{t->s} (which maps the target's points onto the warped frame's).
   const Index H = 7, W = 9;
   Tensor<double, 4> Dt({1, 1, H, W}, 5.0), Dw({1, 1, H, W}, 6.0), Mt({1, 1, H, W}), Mw({1, 1, H, W});
   Tensor<double, 3> K({1, 3, 3});
@@ -523,7 +524,7 @@ TEST_CASE("translation prior of boxes: t_p from the mean 3-D points", "[losses][
   for (Index y = 2; y <= 4; ++y)
     for (Index x = 3; x <= 5; ++x) Mt(0, 0, y, x) = Mw(0, 0, y, x) = 1;
   Tensor<double, 3> t({1, 1, 3});
-  t(0, 0, 0) = 0.1, t(0, 0, 1) = -0.05, t(0, 0, 2) = -1.0;
+  t(0, 0, 0) = 0.1, t(0, 0, 1) = -0.05, t(0, 0, 2) = 1.0;
   Tensor<double, 3> prior({1, 1, 3});
   Tensor<double, 2> valid({1, 1});
   LossWorkspace<double> ws;
@@ -531,20 +532,20 @@ TEST_CASE("translation prior of boxes: t_p from the mean 3-D points", "[losses][
   double L = translation_prior_loss<double>(in, ws, {}, {prior.view(), valid.view()});
   CHECK(prior(0, 0, 0) == Approx(0.0).margin(1e-14));
   CHECK(prior(0, 0, 1) == Approx(0.0).margin(1e-14));
-  CHECK(prior(0, 0, 2) == Approx(-1.0).epsilon(1e-14));
+  CHECK(prior(0, 0, 2) == Approx(1.0).epsilon(1e-14));
   CHECK(valid(0, 0) == 1.0);
   CHECK(L == Approx(0.15).epsilon(1e-13));
-  // The warped box 2 px to the right at the same depth 5: t_p = -5 (2 / fx) along x.
+  // The warped box 2 px to the right at the same depth 5: t_p = 5 (2 / fx) along x.
   Tensor<double, 4> Mw2({1, 1, H, W});
   for (Index y = 2; y <= 4; ++y)
     for (Index x = 5; x <= 7; ++x) Mw2(0, 0, y, x) = 1;
   in.warped_masks = Mw2.cview();
   in.warped_depth = Dt.cview();
   L = translation_prior_loss<double>(in, ws, {}, {prior.view(), {}});
-  CHECK(prior(0, 0, 0) == Approx(-5 * 2.0 / 50).epsilon(1e-13));
+  CHECK(prior(0, 0, 0) == Approx(5 * 2.0 / 50).epsilon(1e-13));
   CHECK(prior(0, 0, 1) == Approx(0.0).margin(1e-14));
   CHECK(prior(0, 0, 2) == Approx(0.0).margin(1e-14));
-  CHECK(L == Approx(std::abs(0.1 + 0.2) + 0.05 + 1.0).epsilon(1e-13));
+  CHECK(L == Approx(std::abs(0.1 - 0.2) + 0.05 + 1.0).epsilon(1e-13));
 }
 
 TEST_CASE("translation prior agrees with explicit back-projection of every pixel", "[losses][translation]") {
@@ -567,7 +568,7 @@ TEST_CASE("translation prior agrees with explicit back-projection of every pixel
           if (p.Mt(b, k, y, x) != 0) st += backproject<double>(K_inv, uv, p.Dt(b, 0, y, x)), nt += 1;
           if (p.Mw(b, k, y, x) != 0) sw += backproject<double>(K_inv, uv, p.Dw(b, 0, y, x)), nw += 1;
         }
-      const Vector3<double> tp = st / nt - sw / nw;
+      const Vector3<double> tp = sw / nw - st / nt;
       for (int j = 0; j < 3; ++j) {
         CHECK(prior(b, k, j) == Approx(tp(j)).margin(1e-13));
         expected += std::abs(p.t(b, k, j) - tp(j));

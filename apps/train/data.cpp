@@ -1,4 +1,4 @@
-// examples/train/data.cpp: see data.hpp.
+// apps/train/data.cpp: see data.hpp.
 #include "data.hpp"
 
 #include <algorithm>

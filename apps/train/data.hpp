@@ -1,4 +1,4 @@
-// examples/train/data.hpp: training data for the example, free of LibTorch: the KITTI-VIS loader
+// apps/train/data.hpp: training data for the application, free of LibTorch: the KITTI-VIS loader
 // (the layout of insta_dm/io/kitti_vis.hpp, real or synthetic data through the same code), the
 // authors' video instance association, augmentation, and the built-in synthetic dataset cache.
 //

@@ -1,4 +1,4 @@
-// examples/train/metrics.hpp: the depth metrics of the paper's Tables 1 and 2 (the Eigen et al.
+// apps/train/metrics.hpp: the depth metrics of the paper's Tables 1 and 2 (the Eigen et al.
 // protocol as the SfMLearner / SC-SfMLearner evaluation code computes them), free of LibTorch.
 //
 // Per image: valid pixels are those with min_depth < gt < max_depth (the 80 m cap); the prediction

@@ -14,8 +14,8 @@
 // image size or the number of instances.
 //
 // L_t's frame: direction d warps the instance of the intermediate frame with P^k_{t->s}, which maps
-// the object's points of the target frame onto the intermediate frame; its translation is compared
-// with t_p = mean X_fw - mean X_t, both in camera t (docs/conventions.md, "Object motions").
+// the object's points of the target frame onto the intermediate frame; translation_prior_loss
+// compares its translation with t_p = mean X_fw - mean X_t, the same motion's (in camera t).
 //
 // Obj-PoseNet sits between the two stages:
 //   1. warp(sample)                   stage A; instances() lists the re-arranged instances (§3.3):
@@ -359,14 +359,13 @@ class Objective {
         detail::resize(G.warped_depth_t, {B, 1, H, W});
         translation_prior_loss_backward<T>(
             translation_inputs(static_cast<int>(d)), T(w.translation / double(translation_count_)) * grad_total,
-            {G.translation.view(), through_depth ? G.warped_depth_t.view() : TensorView<T, 4>(),
-             through_depth ? G.target_depth.view() : TensorView<T, 4>()},
+            {G.translation.view(), through_depth ? G.target_depth.view() : TensorView<T, 4>(),
+             through_depth ? G.warped_depth_t.view() : TensorView<T, 4>()},
             ws_, opt_);
         for (Index b = 0; b < B; ++b)
           for (Index k = 0; k < N; ++k)
             for (int j = 0; j < 3; ++j) g_obj[d](b, k, j) += G.translation(b, k, j);
         if (through_depth) {
-          // (translation_inputs puts the intermediate frame in the "target" slots)
           detail::add_to(gw[d], G.warped_depth_t.cview());
           const auto t = static_cast<std::size_t>(cfg_.scheme.directions[d].target);
           if (t < g.depth.size() && g.depth[t].defined()) detail::add_to(g.depth[t], G.target_depth.cview());
@@ -559,14 +558,12 @@ class Objective {
     return {synthesis_.inputs().image[t], S.reconstruction.cview(),
             flags_.geometric ? S.weight.cview() : S.valid_mask.cview(), S.valid_mask.cview()};
   }
-  /// L_t of direction d with t_p = mean X_fw - mean X_t: the translation prior takes "target minus
-  /// warped", so the intermediate frame goes in its target slots.
+  /// L_t of direction d: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t.
   TranslationPriorInputs<T> translation_inputs(int d) const {
     const auto& S = synthesis_.direction(d);
     const auto t = static_cast<std::size_t>(cfg_.scheme.directions[static_cast<std::size_t>(d)].target);
-    return {grads_[static_cast<std::size_t>(d)].object_translation.cview(), S.warped_depth.cview(),
-            S.warped_masks.cview(), synthesis_.inputs().depth[t], synthesis_.inputs().masks[t],
-            synthesis_.inputs().K};
+    return {grads_[static_cast<std::size_t>(d)].object_translation.cview(), synthesis_.inputs().depth[t],
+            synthesis_.inputs().masks[t], S.warped_depth.cview(), S.warped_masks.cview(), synthesis_.inputs().K};
   }
   HeightLossInputs<T> height_inputs(int f) const {
     const auto& in = synthesis_.inputs();

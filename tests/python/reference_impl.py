@@ -362,8 +362,9 @@ def backproject(depth, K):
 
 
 def translation_prior_loss(translation, target_depth, target_masks, warped_depth, warped_masks, K, opt):
-    """L_t, eq. 24: sum over valid instances of |t^k - t_p^k|_1, t_p^k = mean over M_t^k of X_t -
-    mean over M_fw^k of X_fw (mask-weighted means of back-projected points)."""
+    """L_t, eq. 24: sum over valid instances of |t^k - t_p^k|_1, t_p^k = mean over M_fw^k of X_fw -
+    mean over M_t^k of X_t (mask-weighted means of back-projected points): the mean motion of the
+    object's points from the target to the warped frame, the orientation of P^k_{t->s}."""
     B, N = translation.shape[:2]
     Xt, Xw = backproject(target_depth, K), backproject(warped_depth, K)
     Mt, Mw = target_masks.reshape(B, N, -1), warped_masks.reshape(B, N, -1)
@@ -372,7 +373,7 @@ def translation_prior_loss(translation, target_depth, target_masks, warped_depth
     one = torch.ones_like(St)
     mt = (Mt[:, :, None] * Xt[:, None]).sum(3) / torch.where(valid, St, one)[..., None]
     mw = (Mw[:, :, None] * Xw[:, None]).sum(3) / torch.where(valid, Sw, one)[..., None]
-    tp = mt - mw
+    tp = mw - mt
     if opt["translation_prior_constant"]:
         tp = tp.detach()
     err = (translation - tp).abs().sum(2)

@@ -50,10 +50,9 @@ def reference_objective(s, opt, p_h, dtype, e):
         terms["reconstruction"] = terms["reconstruction"] + R.reconstruction_loss(images[tgt], rec, weight, valid, opt) / 2
         terms["geometric"] = terms["geometric"] + R.geometric_consistency_loss(incons, valid) / 2
         terms["smoothness"] = terms["smoothness"] + R.smoothness_loss(depths[d], images[d], opt) / 2
-        # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t (objective.hpp): the forward-warped
-        # frame in the "target" slots of the translation prior.
+        # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t
         terms["translation"] = terms["translation"] + R.translation_prior_loss(
-            objs[d][..., :3], fw["depth"], wm, depths[tgt], masks[tgt], K, opt)
+            objs[d][..., :3], depths[tgt], masks[tgt], fw["depth"], wm, K, opt)
         t_count += R.translation_prior_count(wm, masks[tgt])
         h, n = R.height_loss(depths[d], masks[d], K, p, opt, with_count=True)
         terms["height"] = terms["height"] + h * n

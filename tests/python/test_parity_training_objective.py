@@ -92,7 +92,7 @@ def reference(s, opt, variant, motion_of, p_h, dtype, e):
             terms["geometric"] = terms["geometric"] + R.geometric_consistency_loss(incons, val) / 4
         if N:
             terms["translation"] = terms["translation"] + R.translation_prior_loss(
-                poses[d][..., :3], warped[d][1], warped[d][2], depths[tgt], masks[tgt], K, opt)
+                poses[d][..., :3], depths[tgt], masks[tgt], warped[d][1], warped[d][2], K, opt)
             t_count += R.translation_prior_count(warped[d][2], masks[tgt])
     for f in range(3):
         terms["smoothness"] = terms["smoothness"] + R.smoothness_loss(depths[f], images[f], opt) / 3

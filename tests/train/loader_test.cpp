@@ -1,4 +1,4 @@
-// The KITTI-VIS loader of examples/train (data.hpp) on a tiny folder this test writes: boxes that
+// The KITTI-VIS loader of apps/train (data.hpp) on a tiny folder this test writes: boxes that
 // move by known amounts, exact flows, per-frame segmentation channels in a different order in every
 // frame (as an instance segmenter produces them), so that only the flow + IoU association can find
 // which channels are the same object.

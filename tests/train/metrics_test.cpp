@@ -1,4 +1,4 @@
-// The depth metrics of examples/train/metrics.hpp against values computed by hand.
+// The depth metrics of apps/train/metrics.hpp against values computed by hand.
 #include <cmath>
 #include <vector>
 

@@ -1,4 +1,4 @@
-// Smoke test of the training example (examples/train): a few steps of the complete method at a tiny
+// Smoke test of the training application (apps/train): a few steps of the complete method at a tiny
 // size on a tiny synthetic dataset. The loss decreases, checkpoints round-trip (the evaluation of
 // the reloaded checkpoint equals the one at the end of training), --resume gives exactly the losses
 // of an uninterrupted run, and a NaN loss stops the run keeping the last good checkpoint.
@@ -334,8 +334,9 @@ TEST_CASE("--pose-order temporal: with the true depth the PoseNets find the dire
   // in the same way. (Inverting the other rows instead is an equivalent convention: the network
   // then regresses P_{b->a}.)
   // Measured (64x32, dataset v2): mean ego_forward over steps 20-39, temporal 9.9e-4, both 1.2e-5;
-  // mean object |t| over steps 40-59, temporal 8.5e-3, both 1.6e-4; with the swapped rows left
-  // uninverted (a temporary mutation of run_step) 1.4e-4, and with the other rows inverted 8.8e-3.
+  // mean object |t| over steps 40-59, temporal 8.5e-3, both 1.6e-4 (the same on the library's
+  // objective, 2026-12-18); with the swapped rows left uninverted (a temporary mutation of the step
+  // before it moved onto the library's objective) 1.4e-4, and with the other rows inverted 8.8e-3.
   double forward[2] = {0, 0}, object[2] = {0, 0}, ego_cos[2] = {0, 0}, parked[2] = {0, 0};
   for (int i = 0; i < 2; ++i) {
     TrainConfig c = short_config(i == 0 ? "pose_order_temporal" : "pose_order_both", 60);

@@ -22,7 +22,7 @@ namespace insta_dm {
 
 template <class T>
 struct TranslationPriorInputs {
-  TensorView<const T, 3> translation;   ///< t^k, the predicted object translations, (B, N, 3)
+  TensorView<const T, 3> translation;   ///< t^k of the object motions P^k_{t->s}, (B, N, 3)
   TensorView<const T, 4> target_depth;  ///< D_t, (B, 1, H, W)
   TensorView<const T, 4> target_masks;  ///< M_t^k, (B, N, H, W)
   TensorView<const T, 4> warped_depth;  ///< the forward-warped depth, (B, 1, H, W)
@@ -66,7 +66,7 @@ std::array<Index, 4> check_translation_prior_inputs(const char* fn, const Transl
 }
 
 /// Per instance: the mask-weighted sums (sum M, sum M D x, sum M D y, sum M D) of the target and the
-/// warped frame, into ws.totals as (B, N, 8); then t_p = K^-1 s_t / S_t - K^-1 s_w / S_w into
+/// warped frame, into ws.totals as (B, N, 8); then t_p = K^-1 s_w / S_w - K^-1 s_t / S_t into
 /// `prior` (B, N, 3 doubles) and the validity into `valid` (B, N).
 template <class T>
 void translation_prior_sums(const TranslationPriorInputs<T>& in, LossWorkspace<T>& ws, std::vector<double>& prior,
@@ -118,7 +118,7 @@ void translation_prior_sums(const TranslationPriorInputs<T>& in, LossWorkspace<T
       valid[static_cast<std::size_t>(b * N + k)] = 1;
       const Vector3<double> t_mean = K_inv * Vector3<double>(s[1], s[2], s[3]) / s[0];
       const Vector3<double> w_mean = K_inv * Vector3<double>(s[5], s[6], s[7]) / s[4];
-      for (int j = 0; j < 3; ++j) prior[static_cast<std::size_t>((b * N + k) * 3 + j)] = t_mean(j) - w_mean(j);
+      for (int j = 0; j < 3; ++j) prior[static_cast<std::size_t>((b * N + k) * 3 + j)] = w_mean(j) - t_mean(j);
     }
   }
 }
@@ -126,8 +126,11 @@ void translation_prior_sums(const TranslationPriorInputs<T>& in, LossWorkspace<T
 }  // namespace detail
 
 /// L_t of eq. 24, summed over the images of the batch: sum_b sum_k |t^k - t_p^k|_1 over the valid
-/// instances, with t_p^k = mean_{M_t^k} X_t - mean_{M_fw^k} X_fw, X = D K^-1 [u, v, 1]^T
-/// (back-projection; means weighted by the masks). An instance is valid when both its masks have a
+/// instances, with t_p^k = mean_{M_fw^k} X_fw - mean_{M_t^k} X_t, X = D K^-1 [u, v, 1]^T
+/// (back-projection; means weighted by the masks): the mean 3-D motion of the object's points from
+/// the target frame to the warped one, in the orientation of the object motion P^k_{t->s} that
+/// warps them (instance_reconstruction's object_pose), so that t^k is its translation as it is.
+/// (The paper's words subtract the other way round, the opposite motion; docs/conventions.md.) An instance is valid when both its masks have a
 /// positive sum; invalid ones (and N = 0) contribute 0. Divide by B, or by the number of valid
 /// instances (outputs.valid), for a per-image or per-instance mean. Pixels whose mask is 0 are
 /// skipped (so the holes of a forward-warped depth must have mask 0); NaN depth inside a mask gives
@@ -161,8 +164,8 @@ double translation_prior_loss(const TranslationPriorInputs<T>& in, LossWorkspace
 
 /// The backward of translation_prior_loss: dL_t/dt^k = sign(t^k - t_p^k) (sign(0) = 0) for valid
 /// instances, 0 otherwise; with Options::translation_prior_constant == false also through t_p to
-/// both depth maps: dL/dD_t(x) = sum_k M_t^k(x) / S_t^k (dL/dt_p^k . K^-1 [u, v, 1]), and minus the
-/// same with the warped masks for the warped depth.
+/// both depth maps: dL/dD_fw(x) = sum_k M_fw^k(x) / S_fw^k (dL/dt_p^k . K^-1 [u, v, 1]), and minus the
+/// same with the target masks for the target depth.
 template <class T>
 void translation_prior_loss_backward(const TranslationPriorInputs<T>& in, T grad_loss,
                                      const TranslationPriorGradInputs<T>& grad_in, LossWorkspace<T>& ws,
@@ -179,7 +182,7 @@ void translation_prior_loss_backward(const TranslationPriorInputs<T>& in, T grad
   std::vector<double> prior;
   std::vector<char> valid;
   detail::translation_prior_sums(in, ws, prior, valid);
-  // Per instance: r_t = K^-T dL/dt_p / S_t and r_w = -K^-T dL/dt_p / S_w, so that
+  // Per instance: r_t = -K^-T dL/dt_p / S_t and r_w = K^-T dL/dt_p / S_w, so that
   // dL/dD_t(x) = sum_k M_t^k(x) r_t^k . [u, v, 1] and likewise for the warped depth.
   std::vector<double> coef(static_cast<std::size_t>(B * N * 6), 0.0);
   for (Index b = 0; b < B; ++b) {
@@ -198,8 +201,8 @@ void translation_prior_loss_backward(const TranslationPriorInputs<T>& in, T grad
       const double* s = &ws.totals[static_cast<std::size_t>(b * 8 * N + 8 * k)];
       const Vector3<double> r = K_inv_T * (-g_t);  // K^-T dL/dt_p
       for (int j = 0; j < 3; ++j) {
-        coef[i * 6 + static_cast<std::size_t>(j)] = r(j) / s[0];
-        coef[i * 6 + 3 + static_cast<std::size_t>(j)] = -r(j) / s[4];
+        coef[i * 6 + static_cast<std::size_t>(j)] = -r(j) / s[0];
+        coef[i * 6 + 3 + static_cast<std::size_t>(j)] = r(j) / s[4];
       }
     }
   }
