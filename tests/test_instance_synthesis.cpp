@@ -118,6 +118,32 @@ TEST_CASE("depth_inconsistency J_dd_ab: known values, finite differences, the de
     }
 }
 
+TEST_CASE("masked_sample J_value_uv: finite differences, and the partials the backward uses", "[instance_synthesis][derivative]") {
+  // A 3x4 mask and image; the value is sum_i w_i M_i I_i of the stencil at (u, v).
+  const double mask[12] = {1, 1, 0, 1, 0, 1, 1, 1, 1, 0, 1, 1};
+  double image[12];
+  for (int i = 0; i < 12; ++i) image[i] = 0.3 * i - 1.0 + 0.05 * i * i;
+  const auto value = [&](double u, double v) {
+    const auto st = bilinear_stencil(u, v, Index(3), Index(4), Index(4), Index(1), Padding::zeros);
+    return detail::masked_sample(st, mask, image);
+  };
+  const double h = 1e-6;
+  for (double u : {0.3, 1.6, 2.45})
+    for (double v : {0.2, 1.7}) {
+      const auto st = bilinear_stencil(u, v, Index(3), Index(4), Index(4), Index(1), Padding::zeros);
+      Eigen::Matrix<double, 1, 2> J;
+      const double val = detail::masked_sample<double>(st, mask, image, J);
+      CHECK(J(0, 0) == Approx((value(u + h, v) - value(u - h, v)) / (2 * h)).margin(1e-8));
+      CHECK(J(0, 1) == Approx((value(u, v + h) - value(u, v - h)) / (2 * h)).margin(1e-8));
+      double du = 9, dv = 9;
+      CHECK(detail::masked_sample_partials(st, mask, image, du, dv) == val);
+      CHECK(du == J(0, 0));
+      CHECK(dv == J(0, 1));
+    }
+  // at (1, 1) with M = 1 and the weight all on one tap: the value is I(1, 1)
+  CHECK(value(1.0, 1.0) == image[5]);
+}
+
 namespace {
 
 /// Two frames with N instances: random content, one static background motion, object motions.

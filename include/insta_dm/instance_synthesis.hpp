@@ -222,11 +222,10 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
   }
 }
 
-/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw).
-/// @param[out] J_value_uv d value / d(u, v) (1x2)
+/// Instance k's value in channel c, sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
+/// its derivatives along u and v (always written): the kernel of masked_sample and of the backward.
 template <class T>
-T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
-                OptionalJacobian<T, 1, 2> J_value_uv = std::nullopt) {
+T masked_sample_partials(const BilinearStencil<T>& s, const T* mask, const T* image, T& du, T& dv) {
   T v = T(0), gu = T(0), gv = T(0);
   for (int i = 0; i < 4; ++i) {
     const T mi = mask[s.offset[i]] * image[s.offset[i]];
@@ -234,9 +233,21 @@ T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
     gu += s.dweight_dx[i] * mi;
     gv += s.dweight_dy[i] * mi;
   }
+  du = gu;
+  dv = gv;
+  return v;
+}
+
+/// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw).
+/// @param[out] J_value_uv d value / d(u, v) (1x2)
+template <class T>
+T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
+                OptionalJacobian<T, 1, 2> J_value_uv = std::nullopt) {
+  T du, dv;
+  const T v = masked_sample_partials(s, mask, image, du, dv);
   if (J_value_uv) {
-    (*J_value_uv)(0, 0) = gu;
-    (*J_value_uv)(0, 1) = gv;
+    (*J_value_uv)(0, 0) = du;
+    (*J_value_uv)(0, 1) = dv;
   }
   return v;
 }
@@ -423,10 +434,10 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
                                 : s.s;
             for (Index c = 0; c < C; ++c) {
               const T g = g_rec(b, c, y, x);
-              Eigen::Matrix<T, 1, 2> J_value_uv;
-              detail::masked_sample<T>(s.s, mask, &in.warped_image(b, c, 0, 0), J_value_uv);
-              gu += g * J_value_uv(0, 0);
-              gv += g * J_value_uv(0, 1);
+              T du, dv;
+              detail::masked_sample_partials(s.s, mask, &in.warped_image(b, c, 0, 0), du, dv);
+              gu += g * du;
+              gv += g * dv;
               if (grad_in.warped_image.defined()) {
                 T* plane = &grad_in.warped_image(b, c, 0, 0);
                 for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.s.offset[t]] * g;
