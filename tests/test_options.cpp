@@ -9,6 +9,7 @@
 using namespace insta_dm;
 
 TEST_CASE("the mode enums of Options are those of modes.hpp", "[options]") {
+  STATIC_REQUIRE(std::is_same<decltype(Options::intrinsics), IntrinsicsConvention>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::padding), Padding>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::splat_rounding), SplatRounding>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::forward_image), ForwardImageMode>::value);

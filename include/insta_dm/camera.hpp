@@ -14,19 +14,13 @@
 #include <Eigen/Core>
 
 #include "detail/check.hpp"
+#include "modes.hpp"
 #include "se3.hpp"
 
 namespace insta_dm {
 
 template <class T>
 using Vector2 = Eigen::Matrix<T, 2, 1>;
-
-/// How a principal point moves when an image is resized by s (or depth upsampled by alpha, eq. 4).
-enum class IntrinsicsConvention {
-  exact,      ///< centre-aligned pixels: c' = s c + (s - 1) / 2 (pixel i covers [i - 1/2, i + 1/2])
-  reference,  ///< the released code: c' = s c, (s - 1)/2 px off in the new grid (1/3 of an
-              ///< original pixel at s = 3)
-};
 
 /// K from focal lengths and principal point.
 template <class T>

@@ -1,10 +1,18 @@
 // insta_dm/modes.hpp: every enum that selects a mode of the kernel layer, in one place: the
 // sampling padding and the choices on which the paper and the released code differ (the fields of
 // Options, options.hpp; docs/conventions.md, "Paper vs released code"). Each names the function
-// that reads it. IntrinsicsConvention (K^up of eq. 4) is declared with the intrinsics in camera.hpp.
+// that reads it.
 #pragma once
 
 namespace insta_dm {
+
+/// How a principal point moves when an image is resized by s (or depth upsampled by alpha, eq. 4;
+/// camera.hpp).
+enum class IntrinsicsConvention {
+  exact,      ///< centre-aligned pixels: c' = s c + (s - 1) / 2 (pixel i covers [i - 1/2, i + 1/2])
+  reference,  ///< the released code: c' = s c, (s - 1)/2 px off in the new grid (1/3 of an
+              ///< original pixel at s = 3)
+};
 
 /// What bilinear sampling reads outside [0, W-1] x [0, H-1]: 0, or the clamped coordinate's value
 /// (sampling.hpp, which says what each passes as gradient).

@@ -204,6 +204,27 @@ py::array copy_array(const Tensor<U, N>& t) {
   return out.array;
 }
 
+/// The intermediates of one direction of an InstanceWiseSynthesis (stage A) and, when `evaluated`,
+/// its stage-B results, copied out.
+template <class Direction>
+py::dict direction_dict(const Direction& D, bool evaluated) {
+  py::dict out;
+  out["background"] = copy_array(D.background);
+  out["warped_image"] = copy_array(D.warped_image);
+  out["warped_depth"] = copy_array(D.warped_depth);
+  out["warped_valid"] = copy_array(D.warped_valid);
+  out["warped_masks"] = copy_array(D.warped_masks);
+  out["source_index"] = copy_array(D.source_index);
+  if (evaluated) {
+    out["reconstruction"] = copy_array(D.reconstruction);
+    out["valid_mask"] = copy_array(D.valid_mask);
+    out["inconsistency"] = copy_array(D.inconsistency);
+    out["weight"] = copy_array(D.weight);
+    out["propagated_masks"] = copy_array(D.propagated_masks);
+  }
+  return out;
+}
+
 /// An output that is only allocated when `wanted`.
 template <class T, int N>
 Output<T, N> maybe_output(bool wanted, const std::array<Index, N>& shape) {

@@ -63,22 +63,7 @@ class PairEngine {
     if (!warped_) value_error(fn.c_str(), "call warp() first");
     return dispatch(dtype_, [&](auto tag) {
       using T = decltype(tag);
-      const auto& D = synthesis_of(engine<T>(false)).direction(d);
-      py::dict out;
-      out["background"] = copy_array(D.background);
-      out["warped_image"] = copy_array(D.warped_image);
-      out["warped_depth"] = copy_array(D.warped_depth);
-      out["warped_valid"] = copy_array(D.warped_valid);
-      out["warped_masks"] = copy_array(D.warped_masks);
-      out["source_index"] = copy_array(D.source_index);
-      if (evaluated_) {
-        out["reconstruction"] = copy_array(D.reconstruction);
-        out["valid_mask"] = copy_array(D.valid_mask);
-        out["inconsistency"] = copy_array(D.inconsistency);
-        out["weight"] = copy_array(D.weight);
-        out["propagated_masks"] = copy_array(D.propagated_masks);
-      }
-      return out;
+      return direction_dict(synthesis_of(engine<T>(false)).direction(d), evaluated_);
     });
   }
 

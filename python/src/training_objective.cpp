@@ -181,11 +181,8 @@ class PyTrainingObjective {
     return dispatch(dtype_, [&](auto tag) {
       using T = decltype(tag);
       auto& e = engine<T>(false);
-      const auto& in = e.synthesis().inputs();
-      const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
-      const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
-      SampleGradArrays<T> out(F, D, B, H, W);
-      std::vector<Output<T, 4>> extra;
+      const auto extra = warped_image_grads<T>(e, fn, g1, g2);
+      SampleGradArrays<T> out = grad_arrays<T>(e);
       ObjectiveGrads<T> g;
       g.depth = out.depth;
       g.ego_pose = out.ego;
@@ -193,23 +190,8 @@ class PyTrainingObjective {
       g.object_motion = gm.view;
       T gph = T(0);
       g.height_prior = &gph;
-      const auto v1 = view<T, 4>(g1, fn, "grad_first", "(total, C, H, W)");
-      const auto v2 = view<T, 4>(g2, fn, "grad_second", "(total, C, H, W)");
-      std::vector<TensorView<const T, 4>> ex;
-      if (v1.defined() || v2.defined()) {
-        std::vector<TensorView<T, 4>> out;
-        for (std::size_t d = 0; d < D; ++d) {
-          extra.emplace_back(std::array<Index, 4>{B, C, H, W});
-          out.push_back(extra.back().view);
-        }
-        released([&] {
-          e.object_inputs_backward(v1, v2, out);
-          return 0;
-        });
-        ex.assign(out.begin(), out.end());
-      }
       released([&] {
-        e.backward(g, T(grad_total), ex);
+        e.backward(g, T(grad_total), extra);
         return 0;
       });
       const py::tuple lists = out.lists();
@@ -228,21 +210,10 @@ class PyTrainingObjective {
     return dispatch(dtype_, [&](auto tag) {
       using T = decltype(tag);
       auto& e = engine<T>(false);
-      const auto& in = e.synthesis().inputs();
-      const Index B = in.image[0].size(0), C = in.image[0].size(1), H = in.image[0].size(2), W = in.image[0].size(3);
-      const auto F = static_cast<std::size_t>(cfg_.scheme.frames), D = static_cast<std::size_t>(cfg_.scheme.size());
-      SampleGradArrays<T> out(F, D, B, H, W);
-      std::vector<Output<T, 4>> gi;
-      std::vector<TensorView<T, 4>> image;
-      for (std::size_t d = 0; d < D; ++d) {
-        gi.emplace_back(std::array<Index, 4>{B, C, H, W});
-        image.push_back(gi.back().view);
-      }
-      const auto v1 = view<T, 4>(g1, fn, "grad_first", "(total, C, H, W)");
-      const auto v2 = view<T, 4>(g2, fn, "grad_second", "(total, C, H, W)");
+      const auto image = warped_image_grads<T>(e, fn, g1, g2);
+      SampleGradArrays<T> out = grad_arrays<T>(e);
       released([&] {
-        e.object_inputs_backward(v1, v2, image);
-        e.warp_backward(std::vector<TensorView<const T, 4>>(image.begin(), image.end()), {}, out.depth, out.ego);
+        e.warp_backward(image, {}, out.depth, out.ego);
         return 0;
       });
       return out.lists();
@@ -258,18 +229,8 @@ class PyTrainingObjective {
     return dispatch(dtype_, [&](auto tag) {
       using T = decltype(tag);
       auto& e = engine<T>(false);
-      const auto& S = e.synthesis().direction(d);
-      py::dict out;
-      out["background"] = copy_array(S.background);
-      out["warped_image"] = copy_array(S.warped_image);
-      out["warped_depth"] = copy_array(S.warped_depth);
-      out["warped_masks"] = copy_array(S.warped_masks);
+      py::dict out = direction_dict(e.synthesis().direction(d), evaluated_);
       if (evaluated_) {
-        out["reconstruction"] = copy_array(S.reconstruction);
-        out["valid_mask"] = copy_array(S.valid_mask);
-        out["inconsistency"] = copy_array(S.inconsistency);
-        out["weight"] = copy_array(S.weight);
-        out["propagated_masks"] = copy_array(S.propagated_masks);
         const auto p = e.object_pose(d);
         Output<T, 3> pose(p.shape());
         for (Index b = 0; b < p.size(0); ++b)
@@ -282,6 +243,32 @@ class PyTrainingObjective {
   }
 
  private:
+  template <class T>
+  SampleGradArrays<T> grad_arrays(const Objective<T>& e) const {
+    const auto& in = e.synthesis().inputs();
+    return SampleGradArrays<T>(static_cast<std::size_t>(cfg_.scheme.frames), static_cast<std::size_t>(cfg_.scheme.size()),
+                               in.image[0].size(0), in.image[0].size(2), in.image[0].size(3));
+  }
+  /// The gradients of the intermediate frames (one per direction; kept in warped_grads_) from those
+  /// of object_inputs()' outputs; empty when neither is given.
+  template <class T>
+  std::vector<TensorView<const T, 4>> warped_image_grads(const Objective<T>& e, const char* fn,
+                                                         const std::optional<py::array>& g1,
+                                                         const std::optional<py::array>& g2) {
+    const auto v1 = view<T, 4>(g1, fn, "grad_first", "(total, C, H, W)");
+    const auto v2 = view<T, 4>(g2, fn, "grad_second", "(total, C, H, W)");
+    if (!v1.defined() && !v2.defined()) return {};
+    auto& buffers = std::get<std::vector<Tensor<T, 4>>>(warped_grads_);
+    const auto& shape = e.synthesis().direction(0).warped_image.shape();
+    buffers.assign(static_cast<std::size_t>(cfg_.scheme.size()), Tensor<T, 4>(shape));
+    std::vector<TensorView<T, 4>> out;
+    for (auto& b : buffers) out.push_back(b.view());
+    released([&] {
+      e.object_inputs_backward(v1, v2, out);
+      return 0;
+    });
+    return std::vector<TensorView<const T, 4>>(out.begin(), out.end());
+  }
   void require_warp(const char* fn) const {
     if (!warped_) value_error(fn, "call warp() first");
   }
@@ -299,6 +286,7 @@ class PyTrainingObjective {
   std::vector<py::array> inputs_;
   py::array motion_;
   std::tuple<std::unique_ptr<Objective<float>>, std::unique_ptr<Objective<double>>> engines_;
+  std::tuple<std::vector<Tensor<float, 4>>, std::vector<Tensor<double, 4>>> warped_grads_;
 };
 
 }  // namespace
