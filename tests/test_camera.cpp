@@ -5,6 +5,7 @@
 #include <limits>
 
 #include <insta_dm/camera.hpp>
+#include <insta_dm/detail/camera_checks.hpp>
 
 #include "numdiff.hpp"
 
@@ -121,4 +122,30 @@ TEST_CASE("project clamps Z at min_depth and then has no Z derivative", "[camera
   CHECK(std::abs(uv(1) - (0.2 - 10.0) / 0.01) < 1e-9);
   CHECK(J(0, 2) == Approx(10.0 / 0.01));  // only through cx * Z in the numerator
   CHECK(J(0, 0) == Approx(100.0 / 0.01));
+}
+
+TEST_CASE("the per-batch camera checks every dense operation shares (detail/camera_checks.hpp)", "[camera][errors]") {
+  Tensor<double, 3> K({2, 3, 3});
+  Tensor<double, 2> pose({2, 6});
+  Tensor<double, 3> t({2, 2, 3});
+  for (Index b = 0; b < 2; ++b) {
+    const Matrix3<double> Kb = intrinsics_matrix(10.0, 11.0, 4.0, 3.0);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) K(b, i, j) = Kb(i, j);
+  }
+  const auto check = [&] {
+    detail::check_batch_cameras("op", K.cview(), detail::finite_parameter("pose", pose.cview()),
+                                detail::finite_parameter("translation", t.cview()));
+  };
+  CHECK_NOTHROW(check());
+  CHECK(detail::read_matrix3(K.cview(), 1)(0, 2) == 4.0);
+  pose(1, 4) = std::numeric_limits<double>::quiet_NaN();
+  CHECK_THROWS_WITH(check(), Contains("op: argument 'pose' must be finite, got pose[1][4] = nan"));
+  pose(1, 4) = 0;
+  t(0, 1, 2) = std::numeric_limits<double>::infinity();
+  CHECK_THROWS_WITH(check(), Contains("argument 'translation' must be finite, got translation[0][1][2] = inf"));
+  t(0, 1, 2) = 0;
+  K(1, 0, 0) = -1;  // image 1's K fails before any parameter of image 1 is read
+  pose(1, 0) = std::numeric_limits<double>::quiet_NaN();
+  CHECK_THROWS_WITH(check(), Contains("'K[1]'"));
 }
