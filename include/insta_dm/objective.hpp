@@ -11,7 +11,7 @@
 //   L_h = mean over the valid instances of every frame                                      eq. 25
 // with the forms and weights of Options (Options::paper() or Options::reference()), and the
 // configurations of Table 1 (Variant). Means, so that the weights do not depend on the scheme, the
-// image size or the number of instances.
+// image size or the number of instances (docs/conventions.md, "The training objective").
 //
 // L_t's frame: direction d warps the instance of the intermediate frame with P^k_{t->s}, which maps
 // the object's points of the target frame onto the intermediate frame; translation_prior_loss
