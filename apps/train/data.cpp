@@ -14,6 +14,7 @@
 #include <unistd.h>
 
 #include <insta_dm/camera.hpp>
+#include <insta_dm/instance_wise_synthesis.hpp>
 #include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once for the whole example
 #include <insta_dm/synthetic/dataset.hpp>
 
@@ -508,8 +509,10 @@ void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association&
                          Batch& b) {
   using synthetic::RigidTransform;
   const Index first = t - 1;
+  const auto directions = SynthesisScheme::three_frame().directions;  // the objective's order
   for (int d = 0; d < 4; ++d) {
-    const Index fs = first + kDirections[d][0], ft = first + kDirections[d][1];
+    const WarpDirection w = directions[static_cast<std::size_t>(d)];
+    const Index fs = first + w.source, ft = first + w.target;
     const RigidTransform cam_s = RigidTransform::from_matrix(s.camera_poses[static_cast<std::size_t>(fs)]);
     const RigidTransform cam_t = RigidTransform::from_matrix(s.camera_poses[static_cast<std::size_t>(ft)]);
     const RigidTransform world_to_t = cam_t.inverse();

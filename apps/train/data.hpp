@@ -92,9 +92,6 @@ Association associate_by_ids(const std::array<const Tensor<float, 3>*, 3>& masks
 // ------------------------------------------------------------------------------------------------
 // Batches
 
-/// The four directions (source frame s, target frame t) of a training step, frames 0 = t-1, 1 = t,
-/// 2 = t+1: (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1).
-inline constexpr int kDirections[4][2] = {{0, 1}, {1, 0}, {2, 1}, {1, 2}};
 
 /// B samples of three frames at the network size, augmented: frame 0 = t-1, 1 = t, 2 = t+1.
 struct Batch {
@@ -107,7 +104,8 @@ struct Batch {
   std::int64_t instances = 0;               ///< non-empty target channels over the batch
   /// Ground-truth motions, where the data has poses/ (and objects/ for the objects; the synthetic
   /// data does): translations in metres, in the camera frame of the batch (mirrored with a flip).
-  /// Per direction d of kDirections, (s, t):
+  /// Per direction d of SynthesisScheme::three_frame() (s, t): (t-1 -> t), (t -> t-1), (t+1 -> t),
+  /// (t -> t+1), frames 0 = t-1, 1 = t, 2 = t+1:
   ///   ego_motion[d]    (B, 3)     of P^0_{t->s} = T_{c_s <- c_t}, the ego-motion that warps I_s to I_t;
   ///   object_motion[d] (B, N, 3)  of P^k_{t->fw} = T_{c_t <- w} T_{w <- o}(s) T_{o <- w}(t) T_{w <- c_t},
   ///                    object k's motion from the target to the intermediate frame (eq. 11):

@@ -329,7 +329,7 @@ TEST_CASE("loader: ground-truth ego and object motions from poses/ and objects/"
   const Batch b = data.batch({0, 1, 2}, rng);
   REQUIRE(b.has_motion);
   REQUIRE(b.N == 3);
-  // Directions (s, t) of kDirections: (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1); with
+  // Directions (s, t) of SynthesisScheme::three_frame(): (t-1 -> t), (t -> t-1), (t+1 -> t), (t -> t+1); with
   // dt = frame(s) - frame(t): -1, +1, +1, -1.
   const std::array<double, 4> dt = {-1, 1, 1, -1};
   for (int d = 0; d < 4; ++d)
