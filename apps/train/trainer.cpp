@@ -196,7 +196,7 @@ MotionCheck check_motion(const BatchTensors& bt, const std::array<Tensor, 4>& eg
 
 struct StepResult {
   Tensor loss;
-  double rec = 0, geo = 0, smooth = 0, trans = 0, height = 0;
+  ObjectiveTerms terms;  ///< the library objective's terms (the supervised step: its loss as reconstruction)
   double ego_t = 0, ego_forward = 0, obj_t = 0, mean_depth = 0, valid_fraction = 0;
   int64_t obj_instances = 0;
   MotionCheck motion;
@@ -219,7 +219,7 @@ StepResult supervised_depth_step(Model& model, const BatchTensors& bt) {
   const Tensor mean = d.sum({1, 2, 3}) / n;
   const Tensor var = (d * d).sum({1, 2, 3}) / n - mean * mean;
   r.loss = var.mean();
-  r.rec = r.loss.item<double>();
+  r.terms.reconstruction = r.loss.item<double>();
   r.mean_depth = D.mean().item<double>();
   return r;
 }
@@ -239,14 +239,9 @@ StepResult run_step(Model& model, TorchObjective& objective, const BatchTensors&
   StepInput in{bt.image, bt.masks, bt.K, Tensor()};
   if (bt.depth[0].defined()) in.depth = oracle_scale * torch::cat({bt.depth[0], bt.depth[1], bt.depth[2]});
   const StepOutput s = training_step(model, objective, in, temporal_pose);
-  const ObjectiveTerms& t = objective.terms();
   StepResult r;
   r.loss = s.loss;
-  r.rec = t.reconstruction;
-  r.geo = t.geometric;
-  r.smooth = t.smoothness;
-  r.trans = t.translation;
-  r.height = t.height;
+  r.terms = objective.terms();
   r.obj_instances = objective.instances().total();
   if (r.obj_instances > 0) r.obj_t = s.obj_net.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
   r.ego_t = s.ego_net.narrow(1, 0, 3).norm(2, 1).mean().item<double>();
@@ -703,11 +698,11 @@ TrainResult train_model(const TrainConfig& config) {
     log.epoch = epoch;
     log.lr = lr;
     log.loss = loss;
-    log.reconstruction = r.rec;
-    log.geometric = r.geo;
-    log.smoothness = r.smooth;
-    log.translation = r.trans;
-    log.height = r.height;
+    log.reconstruction = r.terms.reconstruction;
+    log.geometric = r.terms.geometric;
+    log.smoothness = r.terms.smoothness;
+    log.translation = r.terms.translation;
+    log.height = r.terms.height;
     log.instances = r.obj_instances;
     log.ego_translation = r.ego_t;
     log.ego_forward = r.ego_forward;
@@ -731,7 +726,8 @@ TrainResult train_model(const TrainConfig& config) {
       std::fprintf(stderr,
                    "insta_dm_train: the loss became NaN/inf at step %lld (L_r %g, L_g %g, L_s %g, L_t %g, L_h %g)%s%s; "
                    "stopping. The last good checkpoint is %s. Try a smaller --lr.\n",
-                   static_cast<long long>(st.step), r.rec, r.geo, r.smooth, r.trans, r.height,
+                   static_cast<long long>(st.step), r.terms.reconstruction, r.terms.geometric, r.terms.smoothness,
+                   r.terms.translation, r.terms.height,
                    failure.empty() ? "" : ": ", failure.c_str(),
                    result.checkpoint.empty() ? "(none written yet)" : result.checkpoint.c_str());
       result.stopped_on_nan = true;

@@ -20,8 +20,7 @@ void keep(AutogradContext* ctx, TorchObjective* o) {
   ctx->set_materialize_grads(false);
 }
 
-/// Slice i of a contiguous (M, ...) tensor as a rank-4 view of its remaining extents, batched:
-/// (M B, C, H, W) with `per` = B rows per slice, or (M, B, C, H, W).
+/// Slice i (B, C, H, W) of a contiguous (M B, C, H, W) or (M, B, C, H, W) buffer.
 template <class T>
 TensorView<T, 4> slice4(T* base, Index i, Index B, Index C, Index H, Index W) {
   return TensorView<T, 4>(base + i * B * C * H * W, {B, C, H, W});
@@ -190,11 +189,12 @@ Tensor TorchObjective::object_pose() const {
   const Index D = engine.config().scheme.size();
   const Index B = engine.instances().batch / std::max<Index>(D, 1), N = engine.instances().slots;
   Tensor out = torch::zeros({D, B, N, 6});
+  auto a = out.accessor<float, 4>();
   for (Index d = 0; d < D; ++d) {
     const auto v = engine.object_pose(static_cast<int>(d));
     for (Index b = 0; b < B; ++b)
       for (Index k = 0; k < N; ++k)
-        for (int j = 0; j < 6; ++j) out[d][b][k][j] = v(b, k, j);
+        for (int j = 0; j < 6; ++j) a[d][b][k][j] = v(b, k, j);
   }
   return out;
 }
