@@ -23,6 +23,7 @@ option(INSTA_DM_BUILD_PYTHON "Build the pybind11 bindings (python/; needs pybind
 option(INSTA_DM_WARNINGS_AS_ERRORS "-Werror for this project's own tests, examples, benchmarks" ON)
 option(INSTA_DM_INSTALL "Generate install rules" ${INSTA_DM_IS_TOP_LEVEL})
 option(INSTA_DM_BUILD_TORCH_EXAMPLES "Build examples/train: the method in LibTorch (libtorch-dev, libcli11-dev)" OFF)
+option(INSTA_DM_BUILD_TOOLS "Build the command-line tools in apps/ (libcli11-dev; no LibTorch)" OFF)
 # The LibTorch training example lives in examples/train/ (its own CMakeLists.txt, its tests in
 # tests/train/), outside the examples/*.cpp glob, so that only it pays LibTorch's compile time.
 
@@ -127,7 +128,9 @@ endif()
 
 if(INSTA_DM_BUILD_TORCH_EXAMPLES)
   add_subdirectory(examples/train)
-  add_subdirectory(apps/train)
+endif()
+if(INSTA_DM_BUILD_TOOLS OR INSTA_DM_BUILD_TORCH_EXAMPLES)
+  add_subdirectory(apps)  # the tools, and apps/train after examples/train
 endif()
 
 if(INSTA_DM_BUILD_BENCHMARKS)
