@@ -17,7 +17,7 @@ endif()
 
 option(INSTA_DM_WITH_OPENMP "Parallelise pixel loops with OpenMP (when found)" ON)
 option(INSTA_DM_BUILD_TESTS "Build the Catch2 test suite" ${INSTA_DM_IS_TOP_LEVEL})
-option(INSTA_DM_BUILD_EXAMPLES "Build examples/*.cpp (needs libstb-dev)" OFF)
+option(INSTA_DM_BUILD_EXAMPLES "Build examples/*.cpp (needs libpng-dev, libjpeg62-turbo-dev)" OFF)
 option(INSTA_DM_BUILD_BENCHMARKS "Build bench/*.cpp (needs libbenchmark-dev)" OFF)
 option(INSTA_DM_BUILD_PYTHON "Build the pybind11 bindings (python/; needs pybind11-dev, python3-dev)" OFF)
 option(INSTA_DM_WARNINGS_AS_ERRORS "-Werror for this project's own tests, examples, benchmarks" ON)
@@ -83,21 +83,28 @@ function(insta_dm_project_warnings target)
 endfunction()
 
 # ---------------------------------------------------------------------------------------------
-# stb (Debian's libstb-dev) for image files: insta_dm/io/kitti_vis.hpp uses it, the examples and
-# tests read and write PNGs. Not part of the exported target: a consumer using the image I/O
-# includes <insta_dm/io/stb_impl.hpp> once or links -lstb itself.
-find_path(INSTA_DM_STB_INCLUDE_DIR stb/stb_image_write.h)
-find_library(INSTA_DM_STB_LIBRARY stb)
-# insta_dm_use_stb(<target>): stb's include directory (as a system one) and libstb when found.
-# Debian's libstb carries the implementations; a program that includes <insta_dm/io/stb_impl.hpp>
-# (or defines STB_IMAGE_WRITE_IMPLEMENTATION itself) links as well.
+# Image files (insta_dm/io/image.hpp, used by io/kitti_vis.hpp, synthetic/dataset.hpp, the tools,
+# examples and tests): libpng and libjpeg(-turbo), Debian's libpng-dev and libjpeg62-turbo-dev;
+# io/image.hpp says why (not stb). Not part of the exported target: a consumer using the image I/O
+# links them itself (find_package(PNG), find_package(JPEG), or pkg-config libpng libjpeg).
+find_package(PNG QUIET)
+find_package(JPEG QUIET)
+# insta_dm_use_image_io(<target> [PUBLIC|PRIVATE|INTERFACE]): links libpng and libjpeg into <target>
+# (PRIVATE by default); fails when either is missing.
+function(insta_dm_use_image_io target)
+  set(scope PRIVATE)
+  if(ARGC GREATER 1)
+    set(scope ${ARGV1})
+  endif()
+  if(NOT PNG_FOUND OR NOT JPEG_FOUND)
+    message(FATAL_ERROR "${target} reads or writes images (insta_dm/io/image.hpp): it needs libpng and libjpeg "
+                        "(apt install libpng-dev libjpeg62-turbo-dev)")
+  endif()
+  target_link_libraries(${target} ${scope} PNG::PNG JPEG::JPEG)
+endfunction()
+# Deprecated alias (the image I/O no longer uses stb).
 function(insta_dm_use_stb target)
-  if(INSTA_DM_STB_INCLUDE_DIR)
-    target_include_directories(${target} SYSTEM PRIVATE ${INSTA_DM_STB_INCLUDE_DIR})
-  endif()
-  if(INSTA_DM_STB_LIBRARY)
-    target_link_libraries(${target} PRIVATE ${INSTA_DM_STB_LIBRARY})
-  endif()
+  insta_dm_use_image_io(${target})
 endfunction()
 
 if(INSTA_DM_BUILD_TESTS)
@@ -112,15 +119,12 @@ if(INSTA_DM_BUILD_PYTHON)
 endif()
 
 if(INSTA_DM_BUILD_EXAMPLES)
-  if(NOT INSTA_DM_STB_INCLUDE_DIR)
-    message(FATAL_ERROR "INSTA_DM_BUILD_EXAMPLES: <stb/stb_image_write.h> not found (apt install libstb-dev)")
-  endif()
   file(GLOB INSTA_DM_EXAMPLE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/examples/*.cpp)
   foreach(src IN LISTS INSTA_DM_EXAMPLE_SOURCES)
     get_filename_component(name ${src} NAME_WE)
     add_executable(${name} ${src})
     target_link_libraries(${name} PRIVATE insta_dm::insta_dm)
-    insta_dm_use_stb(${name})
+    insta_dm_use_image_io(${name})
     set_target_properties(${name} PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/examples)
     insta_dm_project_warnings(${name})
   endforeach()

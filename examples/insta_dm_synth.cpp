@@ -19,7 +19,6 @@
 
 #include <unistd.h>  // isatty
 
-#include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once per program
 #include <insta_dm/parallel.hpp>
 #include <insta_dm/synthetic/dataset.hpp>
 

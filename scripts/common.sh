@@ -2,7 +2,7 @@
 
 # The Debian 12 packages the build, the tests, the examples and the benchmarks need.
 INSTA_DM_DEBIAN_PACKAGES=(build-essential cmake ninja-build pkg-config libeigen3-dev catch2 meson
-                          libbenchmark-dev libstb-dev libceres-dev libcli11-dev
+                          libbenchmark-dev libpng-dev libjpeg62-turbo-dev libceres-dev libcli11-dev
                           pybind11-dev python3-dev python3-numpy python3-pytest python3-torch
                           libtorch-dev)
 

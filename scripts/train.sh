@@ -22,7 +22,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 root="$(pwd)"
 source scripts/common.sh
-INSTA_DM_DEBIAN_PACKAGES+=(libtorch-dev libcli11-dev libstb-dev)
+INSTA_DM_DEBIAN_PACKAGES+=(libtorch-dev libcli11-dev libpng-dev libjpeg62-turbo-dev)
 
 insta_dm_ensure_packages
 if [[ ! -f build/CMakeCache.txt ]]; then

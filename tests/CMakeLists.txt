@@ -29,7 +29,7 @@ foreach(src IN LISTS INSTA_DM_TEST_SOURCES)
   # tests/ for shared test helpers (e.g. a numerical-differentiation header).
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_include_directories(${name} SYSTEM PRIVATE ${INSTA_DM_CERES_INCLUDE_DIR})
-  insta_dm_use_stb(${name})  # image I/O tests (insta_dm/io/kitti_vis.hpp)
+  insta_dm_use_image_io(${name})  # image I/O tests (insta_dm/io/image.hpp)
   insta_dm_project_warnings(${name})
   add_test(NAME ${name} COMMAND ${name})
   set_tests_properties(${name} PROPERTIES LABELS unit TIMEOUT 600)

@@ -4,6 +4,7 @@ insta_dm_tests = [
   'test_camera',
   'test_flo',
   'test_forward_warp',
+  'test_image',
   'test_instance_batch',
   'test_instance_synthesis',
   'test_inverse_warp',
@@ -29,15 +30,16 @@ if not cpp.has_header('ceres/jet.h', dependencies: eigen_dep)
   error('tests need <ceres/jet.h> (apt install libceres-dev), or -Dtests=false')
 endif
 
-# Image I/O tests (insta_dm/io/kitti_vis.hpp): Debian's libstb carries the stb implementations.
-stb_dep = dependency('stb', required: false, include_type: 'system')
+# Image I/O (insta_dm/io/image.hpp): libpng and libjpeg(-turbo); zlib (libpng's own dependency)
+# for test_image's hand-built PNG files.
+image_io_deps = [dependency('libpng'), dependency('libjpeg'), dependency('zlib')]
 
 catch_main = static_library('insta_dm_catch_main', 'catch_main.cpp', dependencies: catch2_dep)
 tests_inc = include_directories('.')
 
 foreach t : insta_dm_tests
   exe = executable(t, t + '.cpp',
-    dependencies: [insta_dm_dep, catch2_dep, stb_dep],
+    dependencies: [insta_dm_dep, catch2_dep] + image_io_deps,
     link_with: catch_main,
     include_directories: tests_inc,
     override_options: ['warning_level=3', 'werror=true'])

@@ -14,7 +14,6 @@
 
 #include <unistd.h>  // getpid: one temp folder per process
 
-#include <insta_dm/io/stb_impl.hpp>  // this test program's one copy of the stb implementations
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/se3.hpp>
 #include <insta_dm/synthetic/dataset.hpp>

@@ -2,23 +2,20 @@
 # around examples/train's training step, and the tests of both (tests/train/). Added by the
 # top-level CMakeLists.txt after examples/train when INSTA_DM_BUILD_TORCH_EXAMPLES=ON.
 #
-# Debian 12: apt install libtorch-dev libcli11-dev libstb-dev catch2.
+# Debian 12: apt install libtorch-dev libcli11-dev libpng-dev libjpeg62-turbo-dev catch2.
 #
 # Translation units: LibTorch headers cost ~30-60 s per TU, so only examples/train's core and
 # trainer.cpp include them. main.cpp, data.cpp and the tests see only the LibTorch-free api.hpp /
 # data.hpp / metrics.hpp, except tests/train/ops_test.cpp, which tests the autograd Functions.
 find_package(Torch REQUIRED)  # its imported targets are visible per directory
 find_package(CLI11 CONFIG REQUIRED)
-find_path(INSTA_DM_TRAIN_STB_INCLUDE_DIR stb/stb_image_write.h)
-if(NOT INSTA_DM_TRAIN_STB_INCLUDE_DIR)
-  message(FATAL_ERROR "INSTA_DM_BUILD_TORCH_EXAMPLES: <stb/stb_image_write.h> not found (apt install libstb-dev)")
-endif()
 
 # Data, association, augmentation, metrics: no LibTorch (also what the loader and metrics tests link).
 add_library(insta_dm_train_data STATIC data.cpp)
 target_link_libraries(insta_dm_train_data PUBLIC insta_dm::insta_dm)
 target_include_directories(insta_dm_train_data PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_include_directories(insta_dm_train_data SYSTEM PUBLIC ${INSTA_DM_TRAIN_STB_INCLUDE_DIR})
+# Image I/O (libpng, libjpeg), PUBLIC: every program on the data library reads images.
+insta_dm_use_image_io(insta_dm_train_data PUBLIC)
 insta_dm_project_warnings(insta_dm_train_data)
 
 # The training loop, checkpoints, evaluation, inference, ablation, around insta_dm_train_core.

@@ -15,7 +15,6 @@
 
 #include <insta_dm/camera.hpp>
 #include <insta_dm/instance_wise_synthesis.hpp>
-#include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once for the whole example
 #include <insta_dm/synthetic/dataset.hpp>
 
 namespace insta_dm::train {

@@ -26,4 +26,5 @@
 #include "synthetic/render.hpp"
 #include "tensor.hpp"
 #include "warp.hpp"
-// Not included (they need stb_image, see io/stb_impl.hpp): io/kitti_vis.hpp, synthetic/dataset.hpp.
+// Not included (they need libpng and libjpeg at link time, see io/image.hpp): io/image.hpp,
+// io/kitti_vis.hpp, synthetic/dataset.hpp.

@@ -27,8 +27,8 @@
 // instead (the form the released loader produces in memory after matching). Our reader accepts both
 // and every dtype numpy writes.
 //
-// Images go through stb: a program using write_image/read_image must link Debian's libstb
-// (-lstb) or include insta_dm/io/stb_impl.hpp in exactly one translation unit.
+// Images (read_image, write_image, ImageFormat) are io/image.hpp's: a program including this header
+// links libpng and libjpeg (CMake: insta_dm_use_image_io(target)).
 #pragma once
 
 #include <algorithm>
@@ -48,90 +48,16 @@
 
 #include <Eigen/Core>
 
-#if __has_include(<stb/stb_image.h>)
-#include <stb/stb_image.h>
-#include <stb/stb_image_write.h>
-#else
-#include <stb_image.h>
-#include <stb_image_write.h>
-#endif
-
 #include "../camera.hpp"
 #include "../detail/check.hpp"
 #include "../tensor.hpp"
 #include "flo.hpp"
+#include "image.hpp"  // ImageFormat, read_image, write_image
 #include "npy.hpp"
 
 namespace insta_dm::io {
 
 using Matrix34d = Eigen::Matrix<double, 3, 4>;
-
-// ------------------------------------------------------------------------------------------------
-// Images
-
-enum class ImageFormat { png, jpg };
-
-inline const char* extension(ImageFormat f) { return f == ImageFormat::png ? ".png" : ".jpg"; }
-
-/// The format of `path` from its extension (.png, .jpg, .jpeg; any case).
-inline ImageFormat image_format_of(const std::string& path) {
-  std::string ext = std::filesystem::path(path).extension().string();
-  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-  if (ext == ".png") return ImageFormat::png;
-  if (ext == ".jpg" || ext == ".jpeg") return ImageFormat::jpg;
-  throw std::invalid_argument("image_format_of: argument 'path' must end in .png, .jpg or .jpeg, got '" + path + "'");
-}
-
-/// Writes a planar image (C, H, W), C = 1 or 3, values in [0, 1] (clamped; NaN -> 0), as an 8-bit
-/// PNG or JPEG chosen by the extension of `path`. jpeg_quality in [1, 100].
-template <class T>
-void write_image(const std::string& path, const TensorView<T, 3>& image, int jpeg_quality = 95) {
-  const char* fn = "write_image";
-  insta_dm::detail::check_shape(fn, "image", image, {insta_dm::detail::kAny, insta_dm::detail::kAny, insta_dm::detail::kAny});
-  const Index C = image.size(0), H = image.size(1), W = image.size(2);
-  if ((C != 1 && C != 3) || H < 1 || W < 1 || H > 65535 || W > 65535)
-    insta_dm::detail::fail(fn, "argument 'image' must be (1 or 3, H, W) with 1 <= H, W <= 65535, got " +
-                                   shape_string(image.shape()) + " for '" + path + "'");
-  if (jpeg_quality < 1 || jpeg_quality > 100)
-    insta_dm::detail::fail(fn, "argument 'jpeg_quality' must be in [1, 100], got " + std::to_string(jpeg_quality));
-  const ImageFormat format = image_format_of(path);
-  std::vector<unsigned char> px(static_cast<std::size_t>(C * H * W));
-  for (Index y = 0; y < H; ++y)
-    for (Index x = 0; x < W; ++x)
-      for (Index c = 0; c < C; ++c) {
-        const double v = static_cast<double>(image(c, y, x));
-        const double q = std::isnan(v) ? 0.0 : std::floor(std::clamp(v, 0.0, 1.0) * 255.0 + 0.5);
-        px[static_cast<std::size_t>((y * W + x) * C + c)] = static_cast<unsigned char>(q);
-      }
-  const int ok = format == ImageFormat::png
-                     ? stbi_write_png(path.c_str(), static_cast<int>(W), static_cast<int>(H), static_cast<int>(C), px.data(),
-                                      static_cast<int>(W * C))
-                     : stbi_write_jpg(path.c_str(), static_cast<int>(W), static_cast<int>(H), static_cast<int>(C), px.data(),
-                                      jpeg_quality);
-  if (!ok) throw std::runtime_error(std::string(fn) + ": cannot write '" + path + "'");
-}
-
-template <class T>
-void write_image(const std::string& path, const Tensor<T, 3>& image, int jpeg_quality = 95) {
-  write_image(path, image.view(), jpeg_quality);
-}
-
-/// Reads a PNG or JPEG (any format stb reads) as a planar RGB float image (3, H, W) in [0, 1];
-/// grey images are expanded to three equal channels, alpha is dropped.
-inline Tensor<float, 3> read_image(const std::string& path) {
-  int w = 0, h = 0, n = 0;
-  unsigned char* data = stbi_load(path.c_str(), &w, &h, &n, 3);
-  if (!data) {
-    const char* why = stbi_failure_reason();
-    throw std::runtime_error("read_image: cannot read '" + path + "': " + (why ? why : "unknown error"));
-  }
-  Tensor<float, 3> img({3, h, w});
-  for (Index y = 0; y < h; ++y)
-    for (Index x = 0; x < w; ++x)
-      for (Index c = 0; c < 3; ++c) img(c, y, x) = static_cast<float>(data[(y * w + x) * 3 + c]) / 255.0f;
-  stbi_image_free(data);
-  return img;
-}
 
 // ------------------------------------------------------------------------------------------------
 // Text files: cam.txt, poses, scene lists

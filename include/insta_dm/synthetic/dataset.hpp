@@ -5,7 +5,7 @@
 // T_wc(0)^-1 T_wc(t) and object poses T_c0_w T_wo(t). Relative motions (what the networks
 // regress) do not depend on that choice: P_{t->t+1} = T_c(t+1)^-1 T_c(t) in either world.
 //
-// Needs the stb implementations (io/stb_impl.hpp in one TU, or -lstb) like kitti_vis.hpp.
+// Links libpng and libjpeg, like io/image.hpp.
 #pragma once
 
 #include <cstdint>
