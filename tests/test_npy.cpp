@@ -274,3 +274,57 @@ TEST_CASE("npy: malformed or unexpected files are rejected with the file named",
   CHECK_THROWS_WITH(io::write_npy<float>(dir.file("null.npy"), nullptr, {2}), Catch::Contains("argument 'data'"));
   CHECK_THROWS_AS((io::NpyArray<float>{{2, 2}, v}.view<3>()), std::invalid_argument);
 }
+
+TEST_CASE("npy: converted reads refuse values the requested type cannot hold, naming the file", "[npy][errors]") {
+  const TempDir dir("convert");
+  // The file: '<f4' data 256.0, -1.0, NaN (a 140-byte file before; static_cast was UB).
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const std::vector<float> fv = {256.0f, -1.0f, nan};
+  const std::string p = dir.file("f.npy");
+  io::write_npy<float>(p, fv.data(), {3});
+  CHECK_THROWS_AS(io::read_npy_converted<std::uint8_t>(p), io::FormatError);
+  CHECK_THROWS_WITH(io::read_npy_converted<std::uint8_t>(p),
+                    Catch::Contains(p) && Catch::Contains("element 0") && Catch::Contains("256") && Catch::Contains("|u1"));
+  CHECK_THROWS_WITH(io::read_npy_converted<std::int32_t>(p), Catch::Contains(p) && Catch::Contains("element 2") && Catch::Contains("nan"));
+  CHECK(io::read_npy_converted<double>(p).data[1] == -1.0);  // floats hold NaN
+  CHECK(std::isnan(io::read_npy_converted<double>(p).data[2]));
+
+  auto converts = [&](const auto& values, auto want) -> bool {
+    using Src = typename std::decay_t<decltype(values)>::value_type;
+    using Dst = decltype(want);
+    io::write_npy<Src>(p, values.data(), {static_cast<Index>(values.size())});
+    try {
+      const io::NpyArray<Dst> a = io::read_npy_converted<Dst>(p);
+      for (std::size_t i = 0; i < values.size(); ++i)
+        if (!(a.data[i] == static_cast<Dst>(values[i]))) FAIL("element " << i << " converted wrongly");
+      return true;
+    } catch (const io::FormatError& e) {
+      CHECK(std::string(e.what()).find(p) != std::string::npos);
+      return false;
+    }
+  };
+  // Floats to integers: truncation toward zero, within range on both sides of each edge.
+  CHECK(converts(std::vector<double>{-0.9, 0.0, 255.9}, std::uint8_t{}));
+  CHECK_FALSE(converts(std::vector<double>{256.0}, std::uint8_t{}));
+  CHECK_FALSE(converts(std::vector<double>{-1.0}, std::uint8_t{}));
+  CHECK(converts(std::vector<double>{-128.9, 127.9}, std::int8_t{}));
+  CHECK_FALSE(converts(std::vector<double>{-129.0}, std::int8_t{}));
+  CHECK(converts(std::vector<double>{-2147483648.0, 2147483647.5}, std::int32_t{}));
+  CHECK_FALSE(converts(std::vector<double>{2147483648.0}, std::int32_t{}));
+  CHECK(converts(std::vector<double>{-9223372036854775808.0, 9223372036854774784.0}, std::int64_t{}));
+  CHECK_FALSE(converts(std::vector<double>{9223372036854775808.0}, std::int64_t{}));
+  CHECK_FALSE(converts(std::vector<double>{std::numeric_limits<double>::infinity()}, std::int64_t{}));
+  CHECK_FALSE(converts(std::vector<float>{-std::numeric_limits<float>::infinity()}, std::int16_t{}));
+  CHECK_FALSE(converts(std::vector<double>{1.8446744073709552e19}, std::uint64_t{}));
+  // Integers to integers: no silent wrap.
+  CHECK(converts(std::vector<std::int32_t>{0, 255}, std::uint8_t{}));
+  CHECK_FALSE(converts(std::vector<std::int32_t>{300}, std::uint8_t{}));
+  CHECK_FALSE(converts(std::vector<std::uint8_t>{200}, std::int8_t{}));
+  CHECK_FALSE(converts(std::vector<std::int8_t>{-1}, std::uint64_t{}));
+  CHECK(converts(std::vector<std::uint64_t>{9223372036854775807ULL}, std::int64_t{}));
+  CHECK_FALSE(converts(std::vector<std::uint64_t>{9223372036854775808ULL}, std::int64_t{}));
+  // Doubles to float: finite values beyond float's range are refused, infinities pass.
+  CHECK(converts(std::vector<double>{1e38, std::numeric_limits<double>::infinity(), -1e-300}, float{}));
+  CHECK_FALSE(converts(std::vector<double>{1e39}, float{}));
+  CHECK(converts(std::vector<std::int64_t>{-9223372036854775807LL}, float{}));  // rounds, always in range
+}

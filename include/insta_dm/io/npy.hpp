@@ -13,13 +13,15 @@
 // Errors: a file that cannot be opened, read or written throws std::runtime_error; a file that is
 // not what the caller asked for (bad magic, unknown version, malformed header, fortran_order True,
 // structured or unsupported dtype, a dtype other than the requested type, truncated or oversized
-// data, a rank other than the requested one) throws insta_dm::io::FormatError, a
+// data, a rank other than the requested one, an element that does not fit the type
+// read_npy_converted converts to) throws insta_dm::io::FormatError, a
 // std::runtime_error. Bad arguments (a negative extent, a data pointer missing) throw
 // std::invalid_argument. Every message names the file.
 #pragma once
 
 #include <algorithm>
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <fstream>
@@ -368,35 +370,68 @@ inline std::string make_npy_header(const NpyDtype& dtype, const std::vector<Inde
   return out;
 }
 
+/// Whether v converts to Dst without undefined behaviour or a silent wrap: floats to integers
+/// truncate toward zero and must land in Dst's range (NaN and infinities never do); integers must
+/// be in Dst's range; doubles to float must be within float's range (or be inf/NaN).
+template <class Dst, class Src>
+bool fits_in(Src v) {
+  if constexpr (std::is_floating_point<Dst>::value) {
+    if constexpr (std::is_floating_point<Src>::value && sizeof(Src) > sizeof(Dst))
+      return !(std::fabs(v) <= std::numeric_limits<Src>::max()) ||  // inf and NaN convert exactly
+             std::fabs(v) <= static_cast<Src>(std::numeric_limits<Dst>::max());
+    return true;
+  } else if constexpr (std::is_floating_point<Src>::value) {
+    const double t = std::trunc(static_cast<double>(v));  // NaN stays NaN and fails both tests
+    // lowest() is 0 or -2^k and max() + 1 is 2^k: both exact in double.
+    return t >= static_cast<double>(std::numeric_limits<Dst>::lowest()) &&
+           t < static_cast<double>(std::numeric_limits<Dst>::max()) + 1.0;
+  } else if constexpr (std::is_signed<Src>::value) {
+    if (v < 0)
+      return std::is_signed<Dst>::value && static_cast<std::intmax_t>(v) >= static_cast<std::intmax_t>(std::numeric_limits<Dst>::lowest());
+    return static_cast<std::uintmax_t>(v) <= static_cast<std::uintmax_t>(std::numeric_limits<Dst>::max());
+  } else {
+    return static_cast<std::uintmax_t>(v) <= static_cast<std::uintmax_t>(std::numeric_limits<Dst>::max());
+  }
+}
+
 template <class Src, class Dst>
-void convert_elements(const unsigned char* src, std::size_t n, Dst* dst) {
+void convert_elements(const unsigned char* src, std::size_t n, Dst* dst, const NpyDtype& dtype, const std::string& path) {
   for (std::size_t i = 0; i < n; ++i) {
     Src v;
     std::memcpy(&v, src + i * sizeof(Src), sizeof(Src));
+    if (!fits_in<Dst>(v)) {
+      std::ostringstream os;
+      os.precision(17);
+      os << "element " << i << " (" << +v << " as '" << dtype.str() << "') does not fit the requested type '"
+         << npy_dtype_of<Dst>().str() << "' (range " << +std::numeric_limits<Dst>::lowest() << " .. "
+         << +std::numeric_limits<Dst>::max() << ")";
+      npy_format_error(path, os.str());
+    }
     dst[i] = static_cast<Dst>(v);
   }
 }
 
-/// Converts n elements of `dtype` (already in host byte order) to Dst.
+/// Converts n elements of `dtype` (already in host byte order) to Dst; FormatError naming `path`
+/// and the element when one does not fit Dst (see fits_in).
 template <class Dst>
-void convert_from_dtype(const NpyDtype& dtype, const unsigned char* src, std::size_t n, Dst* dst) {
+void convert_from_dtype(const NpyDtype& dtype, const unsigned char* src, std::size_t n, Dst* dst, const std::string& path) {
   switch (dtype.kind) {
     case 'b':
       for (std::size_t i = 0; i < n; ++i) dst[i] = static_cast<Dst>(src[i] != 0);
       return;
     case 'f':
-      if (dtype.itemsize == 4) return convert_elements<float>(src, n, dst);
-      return convert_elements<double>(src, n, dst);
+      if (dtype.itemsize == 4) return convert_elements<float>(src, n, dst, dtype, path);
+      return convert_elements<double>(src, n, dst, dtype, path);
     case 'i':
-      if (dtype.itemsize == 1) return convert_elements<std::int8_t>(src, n, dst);
-      if (dtype.itemsize == 2) return convert_elements<std::int16_t>(src, n, dst);
-      if (dtype.itemsize == 4) return convert_elements<std::int32_t>(src, n, dst);
-      return convert_elements<std::int64_t>(src, n, dst);
+      if (dtype.itemsize == 1) return convert_elements<std::int8_t>(src, n, dst, dtype, path);
+      if (dtype.itemsize == 2) return convert_elements<std::int16_t>(src, n, dst, dtype, path);
+      if (dtype.itemsize == 4) return convert_elements<std::int32_t>(src, n, dst, dtype, path);
+      return convert_elements<std::int64_t>(src, n, dst, dtype, path);
     default:
-      if (dtype.itemsize == 1) return convert_elements<std::uint8_t>(src, n, dst);
-      if (dtype.itemsize == 2) return convert_elements<std::uint16_t>(src, n, dst);
-      if (dtype.itemsize == 4) return convert_elements<std::uint32_t>(src, n, dst);
-      return convert_elements<std::uint64_t>(src, n, dst);
+      if (dtype.itemsize == 1) return convert_elements<std::uint8_t>(src, n, dst, dtype, path);
+      if (dtype.itemsize == 2) return convert_elements<std::uint16_t>(src, n, dst, dtype, path);
+      if (dtype.itemsize == 4) return convert_elements<std::uint32_t>(src, n, dst, dtype, path);
+      return convert_elements<std::uint64_t>(src, n, dst, dtype, path);
   }
 }
 
@@ -443,8 +478,11 @@ NpyArray<T> read_npy(const std::string& path) {
   return a;
 }
 
-/// Reads a .npy file of any supported dtype and converts its elements to T with static_cast
-/// (numpy's astype: floats to integers truncate, bool gives 0/1).
+/// Reads a .npy file of any supported dtype and converts its elements to T (as numpy's astype:
+/// floats to integers truncate toward zero, bool gives 0/1), except that a value T cannot hold (NaN,
+/// an infinity or an out-of-range number to an integer type, an out-of-range integer, a finite double
+/// beyond float's range) is refused with FormatError naming the file and the element, where
+/// astype would wrap or be undefined.
 template <class T>
 NpyArray<T> read_npy_converted(const std::string& path) {
   static_assert(!std::is_same<T, bool>::value, "read_npy_converted: read bool arrays as std::uint8_t");
@@ -454,7 +492,7 @@ NpyArray<T> read_npy_converted(const std::string& path) {
   a.shape = h.shape;
   a.data.resize(static_cast<std::size_t>(h.numel()));
   detail::convert_from_dtype(h.dtype, reinterpret_cast<const unsigned char*>(bytes.data() + h.data_offset), a.data.size(),
-                             a.data.data());
+                             a.data.data(), path);
   return a;
 }
 
