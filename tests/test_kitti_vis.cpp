@@ -181,6 +181,16 @@ TEST_CASE("kitti_vis: segmentation files (N+1, H, W) uint8 with channel 0 not an
   CHECK(io::read_segmentation(dir.file("f.npy")).pixel_counts == std::vector<Index>{1, 1});
   io::write_npy(dir.file("r2.npy"), Tensor<float, 2>({2, 2}));
   CHECK_THROWS_WITH(io::read_segmentation(dir.file("r2.npy")), Catch::Contains("(N + 1, H, W)") && Catch::Contains("r2.npy"));
+  // Found by fuzzing: a 128-byte file of shape (10^12, 0, 5) holds no data, but N = 10^12 made the
+  // reader allocate 8 TB of pixel counts. Refused now, as is an empty image.
+  io::write_npy<std::uint8_t>(dir.file("huge_n.npy"), nullptr, {1000000000000, 0, 5});
+  CHECK_THROWS_WITH(io::read_segmentation(dir.file("huge_n.npy")), Catch::Contains("huge_n.npy") && Catch::Contains("0 <= N <= 65535"));
+  io::write_npy<std::uint8_t>(dir.file("max_n.npy"), std::vector<std::uint8_t>(65537).data(), {65537, 1, 1});
+  CHECK_THROWS_AS(io::read_segmentation(dir.file("max_n.npy")), io::FormatError);
+  io::write_npy<std::uint8_t>(dir.file("ok_n.npy"), std::vector<std::uint8_t>(65536).data(), {65536, 1, 1});
+  CHECK(io::read_segmentation(dir.file("ok_n.npy")).masks.shape()[0] == 65535);
+  io::write_npy<std::uint8_t>(dir.file("empty.npy"), nullptr, {2, 0, 3});
+  CHECK_THROWS_AS(io::read_segmentation(dir.file("empty.npy")), io::FormatError);
   CHECK_THROWS_WITH(io::write_segmentation(dir.file("x.npy"), ids.cview(), 255), Catch::Contains("'num_instances'"));
 
   // Why channel 0 is zeros by default: the released loader keeps channel 0 first, sorts the rest by

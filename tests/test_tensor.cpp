@@ -66,8 +66,14 @@ TEST_CASE("check_shape names the argument, the expected and the given shape", "[
 }
 
 TEST_CASE("thread-count control", "[parallel]") {
-  CHECK_THROWS_WITH(set_num_threads(0), Contains("'n' must be >= 1, got 0"));
+  CHECK_THROWS_WITH(set_num_threads(0), Contains("'n' must be in [1, ") && Contains("], got 0"));
+  // An absurd count is refused (libgomp crashed creating 100000 threads), the bound is sane.
+  CHECK(max_num_threads() >= 1);
+  CHECK(max_num_threads() <= 1024);
+  CHECK_THROWS_WITH(set_num_threads(100000), Contains("'n' must be in [1, " + std::to_string(max_num_threads()) + "], got 100000"));
+  CHECK_THROWS_AS(set_num_threads(max_num_threads() + 1), std::invalid_argument);
   const int before = max_threads();
+  set_num_threads(max_num_threads());  // the bound itself is accepted (threads are created only at the next loop)
   set_num_threads(2);
   CHECK(max_threads() == (has_openmp() ? 2 : 1));
   set_num_threads(before);

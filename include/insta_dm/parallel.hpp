@@ -29,9 +29,23 @@ inline int max_threads() {
 #endif
 }
 
-/// Sets the number of threads for later loops (no effect without OpenMP). n must be >= 1.
+/// The most threads set_num_threads accepts: 1024, or OpenMP's thread limit (OMP_THREAD_LIMIT) if
+/// lower. (libgomp crashes creating 100000 threads instead of reporting an error.)
+inline int max_num_threads() {
+  constexpr int kMaxThreads = 1024;
+#if INSTA_DM_HAS_OPENMP
+  const int limit = omp_get_thread_limit();
+  return limit >= 1 && limit < kMaxThreads ? limit : kMaxThreads;
+#else
+  return kMaxThreads;
+#endif
+}
+
+/// Sets the number of threads for later loops (no effect without OpenMP). n in [1, max_num_threads()].
 inline void set_num_threads(int n) {
-  if (n < 1) throw std::invalid_argument("set_num_threads: argument 'n' must be >= 1, got " + std::to_string(n));
+  if (n < 1 || n > max_num_threads())
+    throw std::invalid_argument("set_num_threads: argument 'n' must be in [1, " + std::to_string(max_num_threads()) +
+                                "], got " + std::to_string(n));
 #if INSTA_DM_HAS_OPENMP
   omp_set_num_threads(n);
 #else

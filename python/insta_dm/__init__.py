@@ -45,6 +45,7 @@ from ._insta_dm import (  # noqa: F401
     inverse_warp,
     inverse_warp_backward,
     mat2euler,
+    max_num_threads,
     options,
     photometric_error,
     photometric_error_backward,

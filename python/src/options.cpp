@@ -1,5 +1,7 @@
 // python/src/options.cpp: insta_dm::Options from Python (preset, options=, keyword overrides), and
 // the bindings of Options, options() and the thread settings.
+#include <limits>
+
 #include <insta_dm/parallel.hpp>
 
 #include "common.hpp"
@@ -69,7 +71,12 @@ double double_from(py::handle v, const char* fn, const char* what) {
 int int_from(py::handle v, const char* fn, const char* what) {
   if (py::isinstance<py::bool_>(v) || !py::hasattr(v, "__index__"))
     value_error(fn, cat("option '", what, "' must be an integer"));
-  return py::int_(py::reinterpret_borrow<py::object>(v)).cast<int>();
+  const py::int_ i(py::reinterpret_borrow<py::object>(v));
+  int overflow = 0;
+  const long long x = PyLong_AsLongLongAndOverflow(i.ptr(), &overflow);
+  if (overflow != 0 || x < std::numeric_limits<int>::min() || x > std::numeric_limits<int>::max())
+    value_error(fn, cat("option '", what, "' must fit a 32-bit int, got ", py::str(py::handle(i)).cast<std::string>()));
+  return static_cast<int>(x);
 }
 
 namespace {
@@ -224,8 +231,23 @@ void bind_options(py::module_& m) {
       "options"_a = py::none());
 
   // Threads
-  m.def("set_num_threads", &insta_dm::set_num_threads, "n"_a,
-        "Sets the number of OpenMP threads of the library's pixel loops (no effect without OpenMP).");
+  m.def(
+      "set_num_threads",
+      [](py::handle n) {
+        const char* fn = "set_num_threads";
+        if (py::isinstance<py::bool_>(n) || !py::hasattr(n, "__index__")) value_error(fn, "argument 'n' must be an integer");
+        const py::int_ i(py::reinterpret_borrow<py::object>(n));
+        int overflow = 0;
+        const long long x = PyLong_AsLongLongAndOverflow(i.ptr(), &overflow);
+        if (overflow != 0 || x < 1 || x > insta_dm::max_num_threads())  // the library's message, for any Python int
+          value_error(fn, cat("argument 'n' must be in [1, ", insta_dm::max_num_threads(), "], got ", py::str(py::handle(i)).cast<std::string>()));
+        insta_dm::set_num_threads(static_cast<int>(x));
+      },
+      "n"_a,
+      "Sets the number of OpenMP threads of the library's pixel loops, n in [1, max_num_threads()] (no effect "
+      "without OpenMP).");
+  m.def("max_num_threads", &insta_dm::max_num_threads,
+        "The most threads set_num_threads accepts: 1024, or OMP_THREAD_LIMIT if lower.");
   m.def("get_num_threads", &insta_dm::max_threads, "The number of threads the next parallel loop will use.");
   m.def("has_openmp", [] { return insta_dm::has_openmp(); }, "True when the extension was built with OpenMP.");
 }

@@ -142,8 +142,14 @@ def test_library_errors_are_value_errors_with_the_library_message():
         insta_dm.forward_warp(image, depth, pose, K, alpha=9)
     with pytest.raises(ValueError, match="ssim: argument 'x' must be at least 2 x 2 pixels"):
         insta_dm.ssim(image[:, :, :1], image[:, :, :1])
-    with pytest.raises(ValueError, match="set_num_threads: argument 'n' must be >= 1, got 0"):
+    with pytest.raises(ValueError, match=r"set_num_threads: argument 'n' must be in \[1, \d+\], got 0"):
         insta_dm.set_num_threads(0)
+    # The crash: 100000 threads were accepted and the next call died in libgomp.
+    for n in (100000, insta_dm.max_num_threads() + 1, 2**70, -2**70):
+        with pytest.raises(ValueError, match=r"set_num_threads: argument 'n' must be in \[1, %d\], got %d" % (insta_dm.max_num_threads(), n)):
+            insta_dm.set_num_threads(n)
+    with pytest.raises(ValueError, match="set_num_threads: argument 'n' must be an integer"):
+        insta_dm.set_num_threads(2.5)
     with pytest.raises(ValueError, match="upsample_intrinsics: argument 'alpha' must be finite and > 0"):
         insta_dm.upsample_intrinsics(K, -1.0)
 

@@ -234,13 +234,18 @@ struct Segmentation {
   }
 };
 
+/// The most instances a segmentation file may hold (ids must fit 16 bits, as in read_png16's maps).
+constexpr Index kMaxSegmentationInstances = 65535;
+
 /// Reads an (N+1, H, W) segmentation .npy of any numeric dtype; channel 0 is skipped (zeros or the
-/// instance count), channels 1..N are binarised (value > 0.5). FormatError if the rank is not 3.
+/// instance count), channels 1..N are binarised (value > 0.5). FormatError unless the rank is 3,
+/// H, W >= 1 and 0 <= N <= kMaxSegmentationInstances (a file of shape (10^12, 0, 5) holds no data
+/// but would make N huge).
 inline Segmentation read_segmentation(const std::string& path) {
   const NpyArray<float> a = read_npy_converted<float>(path);
-  if (a.shape.size() != 3 || a.shape[0] < 1)
+  if (a.shape.size() != 3 || a.shape[0] < 1 || a.shape[0] - 1 > kMaxSegmentationInstances || a.shape[1] < 1 || a.shape[2] < 1)
     throw FormatError("read_segmentation: '" + path + "' has shape " + detail::shape_text(a.shape) +
-                      ", expected (N + 1, H, W) with N >= 0");
+                      ", expected (N + 1, H, W) with 0 <= N <= " + std::to_string(kMaxSegmentationInstances) + " and H, W >= 1");
   const Index N = a.shape[0] - 1, H = a.shape[1], W = a.shape[2];
   Segmentation s;
   s.masks = Tensor<float, 3>({N, H, W});
