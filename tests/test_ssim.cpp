@@ -268,4 +268,11 @@ TEST_CASE("SSIM: bad input is rejected with the argument, the expected and the g
                     Contains("ssim_backward: argument 'grad_out' is required"));
   CHECK_THROWS_WITH(ssim_backward<float>(x.cview(), y.cview(), out.cview(), out_bad.view(), {}, ws),
                     Contains("ssim_backward: argument 'grad_x' has shape (2, 3, 4, 4), expected (2, 3, 4, 5)"));
+  // The constants: finite and > 0 (C1 = -1 or NaN used to give NaN maps silently).
+  for (const double bad : {0.0, -1.0, std::nan(""), std::numeric_limits<double>::infinity()}) {
+    CHECK_THROWS_WITH(ssim<float>(x.cview(), y.cview(), out.view(), ws, SsimConstants{bad, 9e-4}),
+                      Contains("ssim: argument 'constants.c1' must be finite and > 0"));
+    CHECK_THROWS_WITH(ssim_backward<float>(x.cview(), y.cview(), out.cview(), out.view(), {}, ws, SsimConstants{1e-4, bad}),
+                      Contains("ssim_backward: argument 'constants.c2' must be finite and > 0"));
+  }
 }

@@ -104,6 +104,12 @@ std::array<Index, 4> check_ssim_pair(const char* fn, const char* name_x, const T
   return {B, C, H, W};
 }
 
+/// C1 and C2 must be finite and > 0 (the denominators of eq. 21 are then > 0 wherever SSIM is defined).
+inline void check_ssim_constants(const char* fn, const SsimConstants& c) {
+  check_positive_finite(fn, "constants.c1", c.c1);
+  check_positive_finite(fn, "constants.c2", c.c2);
+}
+
 /// The five box means of row `row` of plane (b, c): m[k * W + i] for k = mu_x, mu_y, box(x^2),
 /// box(y^2), box(x y). v is a scratch row buffer of 5 W values. Accumulated in A (the inputs are
 /// converted to A before any arithmetic).
@@ -204,6 +210,7 @@ void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, cons
   static_assert(std::is_floating_point<T>::value, "ssim: T must be float or double");
   constexpr const char* fn = "ssim";
   const auto dims = detail::check_ssim_pair(fn, "x", x, "y", y);
+  detail::check_ssim_constants(fn, constants);
   const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   detail::check_shape(fn, "out", out, {B, C, H, W});
   using A = ssim_accumulator_t<T>;
@@ -345,6 +352,7 @@ void ssim_backward(const TensorView<const T, 4>& x, const TensorView<const T, 4>
   static_assert(std::is_floating_point<T>::value, "ssim_backward: T must be float or double");
   constexpr const char* fn = "ssim_backward";
   const auto dims = detail::check_ssim_pair(fn, "x", x, "y", y);
+  detail::check_ssim_constants(fn, constants);
   const Index B = dims[0], C = dims[1], H = dims[2], W = dims[3];
   detail::check_shape(fn, "grad_out", grad_out, {B, C, H, W});
   detail::check_optional_shape(fn, "grad_x", grad_x, {B, C, H, W});

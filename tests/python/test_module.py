@@ -150,6 +150,9 @@ def test_library_errors_are_value_errors_with_the_library_message():
             insta_dm.set_num_threads(n)
     with pytest.raises(ValueError, match="set_num_threads: argument 'n' must be an integer"):
         insta_dm.set_num_threads(2.5)
+    for c in (0.0, -1.0, float("nan")):  # accepted before, and gave NaN maps
+        with pytest.raises(ValueError, match="ssim: argument 'constants.c1' must be finite and > 0"):
+            insta_dm.ssim(image, image, c1=c)
     with pytest.raises(ValueError, match="upsample_intrinsics: argument 'alpha' must be finite and > 0"):
         insta_dm.upsample_intrinsics(K, -1.0)
 
