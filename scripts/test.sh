@@ -5,7 +5,8 @@
 #   3. ctest: the Catch2 tests, the meson-list check, and the two consumer projects built against
 #      an installed copy in a temporary prefix (tests/consumers/run.sh),
 #   4. meson build in build-meson/ (without OpenMP, so the serial code path is tested too) and
-#      `meson test`.
+#      `meson test`,
+#   5. sanitizers and fuzzing in build-asan/, build-tsan/, build-fuzz/ (scripts/sanitizers.sh).
 # A failing ctest does not stop the meson half; the exit status is non-zero if anything failed.
 # Environment: INSTA_DM_JOBS (parallel jobs, default nproc).
 set -euo pipefail
@@ -50,6 +51,17 @@ test_phase "ctest" ctest --test-dir build --output-on-failure -j "$INSTA_DM_JOBS
 phase "meson setup" meson_setup
 phase "meson compile" meson compile -C build-meson -j "$INSTA_DM_JOBS"
 test_phase "meson test" meson test -C build-meson --print-errorlogs --num-processes "$INSTA_DM_JOBS"
+
+# 5. Sanitizers and fuzzing (scripts/sanitizers.sh): ASan + UBSan over the Catch2 tests, TSan over
+#    the OpenMP kernels, every fuzz target for 5 s. INSTA_DM_SANITIZERS=0 skips them.
+if [[ "${INSTA_DM_SANITIZERS:-1}" != 0 ]]; then
+  source scripts/sanitizers.sh
+  phase "asan build" insta_dm_asan_build
+  test_phase "asan test" insta_dm_asan_test
+  phase "tsan build" insta_dm_tsan_build
+  test_phase "tsan test" insta_dm_tsan_test
+  test_phase "fuzz" insta_dm_fuzz_run
+fi
 
 if [[ ${#failed[@]} -gt 0 ]]; then
   printf '\n==== FAILED: %s\n' "${failed[*]}"

@@ -40,7 +40,11 @@ targets=()
 for n in "${names[@]}"; do targets+=("fuzz_$n"); done
 ninja -C "$build" -j"$jobs" "${targets[@]}"
 
-scratch="$(mktemp -d "${TMPDIR:-/tmp}/insta_dm_fuzz.XXXXXX")"
+# Scratch (each input is written to a file there, and the grown corpus) on tmpfs when there is one:
+# on a disk, file creation costs more than the readers.
+tmp="${TMPDIR:-/tmp}"
+[[ -d /dev/shm && -w /dev/shm ]] && tmp=/dev/shm
+scratch="$(mktemp -d "$tmp/insta_dm_fuzz.XXXXXX")"
 trap 'rm -rf "$scratch"' EXIT
 export INSTA_DM_FUZZ_TMP="$scratch"
 limit=(-max_total_time="$time_s")

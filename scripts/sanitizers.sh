@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# The sanitizer and fuzzing stages of scripts/test.sh (source it there; or run it alone:
+# scripts/sanitizers.sh [asan] [tsan] [fuzz], default all three). Each has its own build folder:
+#
+#   asan  build-asan/: every Catch2 test and library example, built by clang with
+#         -fsanitize=address,undefined -fno-sanitize-recover=all -O1 (any report fails the test;
+#         LeakSanitizer on), then ctest.
+#   tsan  build-tsan/: the [parallel] test cases (1 and 2 threads, bitwise equal) of the OpenMP
+#         kernels (forward and inverse warp, SSIM, every loss term, instance synthesis), built by
+#         clang -fsanitize=thread with LLVM's libomp, run with 2 and 4 threads and libomp's Archer tool
+#         (OMP_TOOL_LIBRARIES), which tells TSan about OpenMP's barriers, so that races between the
+#         threads of a parallel loop are reported and libomp's own synchronisation is not.
+#         What it cannot see: libomp itself is not instrumented (ignore_noninstrumented_modules=1),
+#         and libgomp (GCC's runtime, the one the main build uses) not at all: with it TSan reports
+#         false races at every barrier, so this stage uses clang's libomp; the kernels' code is the
+#         same under either runtime (one `#pragma omp parallel for` each, no runtime calls but
+#         omp_get_thread_num / omp_get_max_threads).
+#   fuzz  build-fuzz/: every tests/fuzz/fuzz_*.cpp for INSTA_DM_FUZZ_TIME seconds (default 5)
+#         each on its seed corpus (tests/fuzz/run.sh, tests/fuzz/README.md).
+# Environment: INSTA_DM_JOBS (parallel jobs), INSTA_DM_SAN_CXX (default clang++).
+
+INSTA_DM_SAN_CXX="${INSTA_DM_SAN_CXX:-clang++}"
+INSTA_DM_ARCHER="${INSTA_DM_ARCHER:-/usr/lib/llvm-14/lib/libarcher.so}"
+
+# The OpenMP kernels' thread tests (Catch2 tag [parallel]).
+INSTA_DM_TSAN_TESTS=(test_forward_warp test_inverse_warp test_ssim test_losses test_instance_synthesis)
+
+insta_dm_san_configure() {  # insta_dm_san_configure DIR FLAGS
+  cmake -S . -B "$1" -G Ninja -DCMAKE_CXX_COMPILER="$INSTA_DM_SAN_CXX" \
+    -DCMAKE_BUILD_TYPE=RelWithDebInfo "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O1 -gline-tables-only" \
+    "-DCMAKE_CXX_FLAGS=$2 -fno-omit-frame-pointer" "-DCMAKE_EXE_LINKER_FLAGS=$2" \
+    -DINSTA_DM_BUILD_TESTS=ON -DINSTA_DM_TEST_CONSUMERS=OFF -DINSTA_DM_INSTALL=OFF
+}
+
+insta_dm_asan_build() {
+  insta_dm_san_configure build-asan "-fsanitize=address,undefined -fno-sanitize-recover=all" &&
+    cmake --build build-asan -j "$INSTA_DM_JOBS"
+}
+insta_dm_asan_test() {
+  ASAN_OPTIONS="detect_leaks=1:check_initialization_order=1:strict_init_order=1" \
+    UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1" \
+    ctest --test-dir build-asan --output-on-failure -j "$INSTA_DM_JOBS" -LE packaging
+}
+
+insta_dm_tsan_build() {
+  insta_dm_san_configure build-tsan "-fsanitize=thread" &&
+    cmake --build build-tsan -j "$INSTA_DM_JOBS" --target "${INSTA_DM_TSAN_TESTS[@]}"
+}
+insta_dm_tsan_test() {
+  if [[ ! -f "$INSTA_DM_ARCHER" ]]; then
+    echo "tsan: $INSTA_DM_ARCHER not found (apt install libomp-14-dev)" >&2
+    return 1
+  fi
+  if ! grep -q '^OpenMP_CXX_FOUND:INTERNAL=TRUE\|^OpenMP_CXX_FLAGS:STRING=-fopenmp' build-tsan/CMakeCache.txt; then
+    echo "tsan: build-tsan has no OpenMP: nothing parallel to check" >&2
+    return 1
+  fi
+  local t n rc=0
+  for n in 2 4; do
+    for t in "${INSTA_DM_TSAN_TESTS[@]}"; do
+      echo "-- $t [parallel], OMP_NUM_THREADS=$n"
+      OMP_NUM_THREADS=$n OMP_TOOL_LIBRARIES="$INSTA_DM_ARCHER" OMP_WAIT_POLICY=passive \
+        TSAN_OPTIONS="halt_on_error=1:ignore_noninstrumented_modules=1:second_deadlock_stack=1" \
+        "build-tsan/tests/$t" "[parallel]" || rc=1
+    done
+  done
+  return $rc
+}
+
+insta_dm_fuzz_run() {
+  tests/fuzz/run.sh --build-dir build-fuzz --time "${INSTA_DM_FUZZ_TIME:-5}" --jobs "$INSTA_DM_JOBS"
+}
+
+if [[ "${BASH_SOURCE[0]}" == "$0" ]]; then  # run directly
+  set -euo pipefail
+  cd "$(dirname "${BASH_SOURCE[0]}")/.."
+  INSTA_DM_JOBS="${INSTA_DM_JOBS:-$(nproc 2>/dev/null || echo 2)}"
+  stages=("$@")
+  [[ ${#stages[@]} -eq 0 ]] && stages=(asan tsan fuzz)
+  rc=0
+  for s in "${stages[@]}"; do
+    t0=$SECONDS
+    case "$s" in
+      asan) insta_dm_asan_build && insta_dm_asan_test || rc=1 ;;
+      tsan) insta_dm_tsan_build && insta_dm_tsan_test || rc=1 ;;
+      fuzz) insta_dm_fuzz_run || rc=1 ;;
+      *) echo "sanitizers.sh: unknown stage '$s' (asan, tsan, fuzz)" >&2; exit 2 ;;
+    esac
+    echo "== $s: $((SECONDS - t0)) s"
+  done
+  exit $rc
+fi
