@@ -56,12 +56,21 @@ insta_dm_tsan_test() {
     return 1
   fi
   local t n rc=0
+  local tsan_env=(OMP_TOOL_LIBRARIES="$INSTA_DM_ARCHER" OMP_WAIT_POLICY=passive
+                  TSAN_OPTIONS="halt_on_error=1:ignore_noninstrumented_modules=1:second_deadlock_stack=1")
+  # The canary: TSan must report its race, and not its race-free loop.
+  "$INSTA_DM_SAN_CXX" -O1 -g -fsanitize=thread -fopenmp=libomp tests/sanitizers/tsan_race_canary.cpp \
+    -o build-tsan/tsan_race_canary || return 1
+  env OMP_NUM_THREADS=2 "${tsan_env[@]}" build-tsan/tsan_race_canary >/dev/null || { echo "tsan: false report on race-free code" >&2; return 1; }
+  if env OMP_NUM_THREADS=2 "${tsan_env[@]}" build-tsan/tsan_race_canary race >/dev/null 2>&1; then
+    echo "tsan: the canary's data race was not reported: this stage would miss races" >&2
+    return 1
+  fi
+  echo "-- tsan canary: race reported, race-free loop clean"
   for n in 2 4; do
     for t in "${INSTA_DM_TSAN_TESTS[@]}"; do
       echo "-- $t [parallel], OMP_NUM_THREADS=$n"
-      OMP_NUM_THREADS=$n OMP_TOOL_LIBRARIES="$INSTA_DM_ARCHER" OMP_WAIT_POLICY=passive \
-        TSAN_OPTIONS="halt_on_error=1:ignore_noninstrumented_modules=1:second_deadlock_stack=1" \
-        "build-tsan/tests/$t" "[parallel]" || rc=1
+      env OMP_NUM_THREADS=$n "${tsan_env[@]}" "build-tsan/tests/$t" "[parallel]" || rc=1
     done
   done
   return $rc
