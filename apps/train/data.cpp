@@ -17,6 +17,7 @@
 #include <insta_dm/instance_wise_synthesis.hpp>
 #include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once for the whole example
 #include <insta_dm/synthetic/dataset.hpp>
+#include <insta_dm/tracking/association.hpp>
 
 namespace insta_dm::train {
 
@@ -92,111 +93,23 @@ Tensor<float, 3> resize_nearest(const Tensor<float, 3>& masks, Index h, Index w)
 }
 
 // ------------------------------------------------------------------------------------------------
-// Association
-
-namespace {
-
-void check_flow(const char* fn, const char* name, const Tensor<float, 3>& f, Index H, Index W) {
-  if (f.shape()[0] != 2 || f.shape()[1] != H || f.shape()[2] != W)
-    throw std::invalid_argument(std::string(fn) + ": argument '" + name + "' must have shape (2, " + std::to_string(H) +
-                                ", " + std::to_string(W) + "), got " + shape_string(f.shape()));
-}
-
-}  // namespace
+// Association: the library's (insta_dm/tracking/), the same code as insta_dm_annotate.
 
 Tensor<float, 2> flow_consistency_mask(const Tensor<float, 3>& flow_tr, const Tensor<float, 3>& flow_rt) {
-  const Index H = flow_tr.shape()[1], W = flow_tr.shape()[2];
-  check_flow("flow_consistency_mask", "flow_tr", flow_tr, H, W);
-  check_flow("flow_consistency_mask", "flow_rt", flow_rt, H, W);
-  Tensor<float, 2> m({H, W});
-  for (Index y = 0; y < H; ++y)
-    for (Index x = 0; x < W; ++x) {
-      const double u = flow_tr(0, y, x), v = flow_tr(1, y, x);
-      const double qx = double(x) + u, qy = double(y) + v;
-      if (!(qx >= 0 && qx <= double(W - 1) && qy >= 0 && qy <= double(H - 1))) continue;
-      const Index x0 = std::min<Index>(static_cast<Index>(qx), W - 2 < 0 ? 0 : W - 2);
-      const Index y0 = std::min<Index>(static_cast<Index>(qy), H - 2 < 0 ? 0 : H - 2);
-      const Index x1 = std::min<Index>(x0 + 1, W - 1), y1 = std::min<Index>(y0 + 1, H - 1);
-      const double ax = qx - double(x0), ay = qy - double(y0);
-      double b[2];
-      for (int c = 0; c < 2; ++c)
-        b[c] = (1 - ay) * ((1 - ax) * flow_rt(c, y0, x0) + ax * flow_rt(c, y0, x1)) +
-               ay * ((1 - ax) * flow_rt(c, y1, x0) + ax * flow_rt(c, y1, x1));
-      const double dx = u + b[0], dy = v + b[1];
-      const double lhs = dx * dx + dy * dy;
-      const double rhs = 0.01 * (u * u + v * v + b[0] * b[0] + b[1] * b[1]) + 0.5;
-      if (lhs < rhs) m(y, x) = 1.0f;
-    }
-  return m;
+  return tracking::flow_consistency(flow_tr, flow_rt);
 }
 
 std::vector<int> match_instances(const Tensor<float, 3>& target_masks, const Tensor<float, 3>& reference_masks,
                                  const Tensor<float, 3>& flow_tr, const Tensor<float, 2>& consistent, double tau) {
-  constexpr const char* fn = "match_instances";
-  const Index Nt = target_masks.shape()[0], H = target_masks.shape()[1], W = target_masks.shape()[2];
-  const Index Nr = reference_masks.shape()[0];
-  if (reference_masks.shape()[1] != H || reference_masks.shape()[2] != W)
-    throw std::invalid_argument(std::string(fn) + ": masks of different sizes: target " +
-                                shape_string(target_masks.shape()) + ", reference " +
-                                shape_string(reference_masks.shape()));
-  check_flow(fn, "flow_tr", flow_tr, H, W);
-  if (consistent.shape()[0] != H || consistent.shape()[1] != W)
-    throw std::invalid_argument(std::string(fn) + ": argument 'consistent' must be (" + std::to_string(H) + ", " +
-                                std::to_string(W) + ")");
-  if (!(tau >= 0 && tau < 1)) throw std::invalid_argument(std::string(fn) + ": tau must be in [0, 1), got " + std::to_string(tau));
-  // Per valid target pixel: which target instances cover it, which carried reference instances.
-  std::vector<double> inter(static_cast<std::size_t>(Nt * Nr), 0.0), area_t(static_cast<std::size_t>(Nt), 0.0),
-      area_r(static_cast<std::size_t>(Nr), 0.0);
-  std::vector<Index> on_t, on_r;
-  for (Index y = 0; y < H; ++y)
-    for (Index x = 0; x < W; ++x) {
-      if (consistent(y, x) == 0.0f) continue;
-      const Index xs = std::clamp<Index>(static_cast<Index>(std::lround(double(x) + flow_tr(0, y, x))), 0, W - 1);
-      const Index ys = std::clamp<Index>(static_cast<Index>(std::lround(double(y) + flow_tr(1, y, x))), 0, H - 1);
-      on_t.clear();
-      on_r.clear();
-      for (Index i = 0; i < Nt; ++i)
-        if (target_masks(i, y, x) > 0.5f) on_t.push_back(i);
-      for (Index j = 0; j < Nr; ++j)
-        if (reference_masks(j, ys, xs) > 0.5f) on_r.push_back(j);
-      for (Index i : on_t) area_t[static_cast<std::size_t>(i)] += 1;
-      for (Index j : on_r) area_r[static_cast<std::size_t>(j)] += 1;
-      for (Index i : on_t)
-        for (Index j : on_r) inter[static_cast<std::size_t>(i * Nr + j)] += 1;
-    }
-  struct Pair {
-    double iou;
-    Index i, j;
-  };
-  std::vector<Pair> pairs;
-  for (Index i = 0; i < Nt; ++i)
-    for (Index j = 0; j < Nr; ++j) {
-      const double in = inter[static_cast<std::size_t>(i * Nr + j)];
-      if (in <= 0) continue;
-      const double iou = in / (area_t[static_cast<std::size_t>(i)] + area_r[static_cast<std::size_t>(j)] - in);
-      if (iou > tau) pairs.push_back({iou, i, j});
-    }
-  std::sort(pairs.begin(), pairs.end(), [](const Pair& a, const Pair& b) {
-    return a.iou != b.iou ? a.iou > b.iou : (a.i != b.i ? a.i < b.i : a.j < b.j);
-  });
-  std::vector<int> match(static_cast<std::size_t>(Nt), -1);
-  std::vector<char> used(static_cast<std::size_t>(Nr), 0);
-  for (const Pair& p : pairs) {
-    if (match[static_cast<std::size_t>(p.i)] >= 0 || used[static_cast<std::size_t>(p.j)]) continue;
-    match[static_cast<std::size_t>(p.i)] = static_cast<int>(p.j);
-    used[static_cast<std::size_t>(p.j)] = 1;
-  }
-  return match;
+  return tracking::match_iou(tracking::carried_iou(target_masks, reference_masks, flow_tr, consistent), tau,
+                             tracking::MatchRule::greedy);
 }
 
 namespace {
 
 std::vector<double> mask_areas(const Tensor<float, 3>& m) {
-  const Index N = m.shape()[0], HW = m.shape()[1] * m.shape()[2];
-  std::vector<double> a(static_cast<std::size_t>(N), 0.0);
-  for (Index k = 0; k < N; ++k)
-    for (Index i = 0; i < HW; ++i) a[static_cast<std::size_t>(k)] += m.data()[k * HW + i] > 0.5f;
-  return a;
+  const std::vector<Index> a = tracking::mask_areas(m);
+  return std::vector<double>(a.begin(), a.end());
 }
 
 Association sorted_association(const std::vector<std::array<int, 3>>& kept, const std::vector<double>& area,

@@ -3,7 +3,8 @@
 // authors' video instance association, augmentation, and the built-in synthetic dataset cache.
 //
 // A training sample is three consecutive frames (t-1, t, t+1) of one scene. Their instance masks
-// are associated as the authors' loader does (paper §4.2):
+// are associated as the authors' loader does (paper §4.2), steps 1-3 by the library's
+// insta_dm/tracking/ (flow_consistency, carried_iou, match_iou: the code insta_dm_annotate runs):
 //   1. per reference frame r, the non-occluded target pixels from the bidirectional flow
 //      consistency of UnFlow: |F_tr(p) + F_rt(p + F_tr(p))|^2 < 0.01 (|F_tr|^2 + |F_rt|^2) + 0.5,
 //      and p + F_tr(p) inside the image;
