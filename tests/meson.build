@@ -20,6 +20,7 @@ insta_dm_tests = [
   'test_synthesis_scenes',
   'test_synthetic',
   'test_tensor',
+  'test_tracking',
 ]
 
 catch2_dep = dependency('catch2', version: '>= 2.0', include_type: 'system')
