@@ -30,11 +30,12 @@ struct SegmenterErrors {
   double false_positives = 0;        ///< expected false-positive masks per frame (ellipses)
   double split_probability = 0;      ///< per mask of >= 2 columns: split into left and right halves
 
-  /// A one-knob family for experiments: level 0 = exact, 1 = strong errors (40-pixel minimum,
-  /// 50 % of the boundaries off by one pixel, one false positive per frame, 10 % splits).
+  /// A one-knob family for experiments: level 0 = exact, 1 = strong errors (instances below 200
+  /// pixels missed, 50 % of the boundaries off by one pixel, one false positive per frame, 10 %
+  /// of the masks split).
   static SegmenterErrors at_level(double level) {
     SegmenterErrors e;
-    e.min_pixels = std::max<Index>(1, static_cast<Index>(std::lround(40.0 * level)));
+    e.min_pixels = std::max<Index>(1, static_cast<Index>(std::lround(200.0 * level)));
     e.boundary_probability = 0.5 * level;
     e.boundary_pixels = 1;
     e.false_positives = 1.0 * level;
