@@ -34,6 +34,7 @@ set(INSTA_DM_EXTENSION_SOURCES
   src/losses.cpp     # SSIM and the loss terms
   src/geometry.cpp   # poses, rotations, intrinsics
   src/options.cpp    # Options, options(), threads
+  src/tracking.cpp   # insta_dm.tracking: auto-annotation, RLE, MOTS measures
   src/common.cpp     # messages, numpy arguments -> arrays of the call's dtype
   src/module.cpp)    # PYBIND11_MODULE: calls the bind_* of the others
 # NO_EXTRAS: no LTO and no stripping (fast builds on small machines; symbols for debugging).

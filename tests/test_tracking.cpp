@@ -9,6 +9,7 @@
 
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/mots.hpp>
+#include <insta_dm/io/mots_png.hpp>
 #include <insta_dm/synthetic/render.hpp>
 #include <insta_dm/synthetic/scene.hpp>
 #include <insta_dm/synthetic/segmenter.hpp>
@@ -404,6 +405,20 @@ TEST_CASE("MOTS metrics: an ID switch", "[tracking][metrics]") {
   const auto c2 = tracking::evaluate_mots(gt, hyp).at(1);
   CHECK(c2.ids == 0);
   CHECK(c2.fn == 1);
+  // Frame by frame over two sequences: the same ground-truth id in the next sequence is another
+  // object, so a different hypothesis id there is no switch.
+  tracking::MotsAccumulator acc;
+  acc.add_frame(gt[0], &hyp[0]);
+  acc.end_sequence();
+  const auto other = frame_of(4, 4, {{0, 0, 2, 2}}, {9});
+  acc.add_frame(gt[0], &other);
+  acc.add_frame(gt[0]);  // nothing predicted: a miss
+  CHECK(acc.counts().at(1).ids == 0);
+  CHECK(acc.counts().at(1).tp == 2);
+  CHECK(acc.total().fn == 1);
+  tracking::MotsOptions loose;
+  loose.iou_threshold = 0.3;  // not one-to-one any more
+  CHECK_THROWS_AS(tracking::MotsAccumulator(loose), std::invalid_argument);
 }
 
 TEST_CASE("MOTS metrics: a false positive and an ignore region", "[tracking][metrics]") {
@@ -564,4 +579,28 @@ TEST_CASE("tracker on synthetic scenes: exact masks + exact flow recover the tru
   const SyntheticRun noisy = run_synthetic(1, synthetic::SegmenterErrors::at_level(1.0));
   CHECK(noisy.counts.smotsa() < 0.95);
   CHECK(noisy.counts.fp > 0);
+}
+
+TEST_CASE("instance PNGs: KITTI MOTS 16-bit id maps", "[tracking][mots]") {
+  const std::string dir = temp_dir("png");
+  const auto m = boxes(4, 6, {{0, 0, 2, 2}, {3, 1, 6, 4}});
+  io::write_instance_png(dir + "/000000.png", m, {2003, 1001});
+  const Tensor<std::uint16_t, 2> raw = io::read_png16(dir + "/000000.png");
+  CHECK(raw(0, 0) == 2003);
+  CHECK(raw(3, 5) == 1001);
+  CHECK(raw(3, 0) == 0);
+  const io::IdMapMasks back = io::read_instance_png(dir + "/000000.png");
+  CHECK(back.ids == std::vector<int>{1001, 2003});  // by increasing value
+  CHECK(back.class_ids == std::vector<int>{1, 2});
+  const Tensor<float, 3> swapped = boxes(4, 6, {{3, 1, 6, 4}, {0, 0, 2, 2}});
+  CHECK(back.masks.storage() == swapped.storage());
+  // Overlaps: the first mask wins.
+  const auto o = io::id_map_from_masks(boxes(2, 2, {{0, 0, 2, 1}, {0, 0, 2, 2}}), {5, 7});
+  CHECK(o(0, 0) == 5);
+  CHECK(o(1, 0) == 7);
+  CHECK_THROWS_AS(io::id_map_from_masks(m, {1}), std::invalid_argument);
+  CHECK_THROWS_AS(io::id_map_from_masks(m, {1, 70000}), std::invalid_argument);
+  // A colour PNG is no id map: the message names the file.
+  io::write_image(dir + "/rgb.png", Tensor<float, 3>({3, 2, 2}));
+  CHECK(error_of([&] { io::read_instance_png(dir + "/rgb.png"); }).find("rgb.png") != std::string::npos);
 }

@@ -20,6 +20,7 @@
 #include <insta_dm/io/flo.hpp>
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/mots.hpp>
+#include <insta_dm/io/mots_png.hpp>
 #include <insta_dm/io/stb_impl.hpp>
 #include <insta_dm/tracking/tracker.hpp>
 
@@ -32,7 +33,7 @@ using namespace insta_dm;
 namespace fs = std::filesystem;
 
 struct Cli {
-  std::string masks, flow_f, flow_b, images, intrinsics, output, scene, split = "train", mots_out, preview;
+  std::string masks, flow_f, flow_b, images, intrinsics, output, scene, split = "train", mots_out, preview, png_dir;
   std::string match = "greedy", channels = "track";
   bool npy_no_channel0 = false, no_consistency = false, quiet = false, no_copy_flow = false;
   int default_class = 1;
@@ -62,9 +63,8 @@ int run(const Cli& c) {
 
   std::vector<std::string> images;
   if (!c.images.empty()) images = annotate::sorted_files(c.images, {".png", ".jpg", ".jpeg"});
-  annotate::MaskSequence seq = annotate::read_mask_sequence(c.masks, !c.npy_no_channel0, c.default_class,
-                                                            static_cast<Index>(images.size()));
-  const Index F = static_cast<Index>(seq.frames.size()), H = seq.height, W = seq.width;
+  const annotate::MaskSource source(c.masks, !c.npy_no_channel0, c.default_class, static_cast<Index>(images.size()));
+  const Index F = source.num_frames(), H = source.height(), W = source.width();
   if (!images.empty() && static_cast<Index>(images.size()) != F)
     bad("--images '" + c.images + "' holds " + std::to_string(images.size()) + " images, --masks has " + std::to_string(F) + " frames");
   std::vector<std::string> flow_f, flow_b;
@@ -86,29 +86,35 @@ int run(const Cli& c) {
   const io::KittiVisLayout layout(c.output);
   for (const char* k : {"segmentation", "flow_f", "flow_b"}) fs::create_directories(layout.dir(k, scene));
 
-  // Track.
+  // Track frame by frame, writing as we go: segmentation (channel k = track k, so frame t's stack
+  // has as many channels as tracks so far; or the frame's tracked masks in id order), flows.
+  const auto read_flow = [&](const std::string& path) {
+    Tensor<float, 3> fl = io::read_flo(path);
+    if (fl.shape()[1] != H || fl.shape()[2] != W)
+      throw io::FormatError("flo file '" + path + "': " + std::to_string(fl.shape()[2]) + " x " + std::to_string(fl.shape()[1]) +
+                            ", the masks are " + std::to_string(W) + " x " + std::to_string(H));
+    return fl;
+  };
+  const std::vector<Index> shown = annotate::preview_frames(F, c.preview_rows);
+  std::vector<tracking::InstanceFrame> preview_frames;
+  std::vector<std::string> preview_images;
+  std::vector<io::MotsObject> mots;
   annotate::Progress progress("tracking " + scene, F, c.quiet);
   Tensor<float, 3> prev_img;
   Index masks_in = 0, masks_kept = 0;
   for (Index t = 0; t < F; ++t) {
-    tracking::InstanceFrame& fr = seq.frames[static_cast<std::size_t>(t)];
+    tracking::InstanceFrame fr = source.frame(t);
     masks_in += fr.masks.shape()[0];
-    Tensor<float, 3> fb, ff;
     if (t > 0) {
+      Tensor<float, 3> fb, ff;
       if (own_flow) {
         const Tensor<float, 3> img = io::read_image(images[static_cast<std::size_t>(t)]);
         ff = annotate::dis_flow(prev_img, img);
         fb = annotate::dis_flow(img, prev_img);
         prev_img = img;
       } else {
-        ff = io::read_flo(flow_f[static_cast<std::size_t>(t - 1)]);
-        fb = io::read_flo(flow_b[static_cast<std::size_t>(t - 1)]);
-        for (const auto* p : {&flow_f[static_cast<std::size_t>(t - 1)], &flow_b[static_cast<std::size_t>(t - 1)]}) {
-          const Tensor<float, 3>& fl = p == &flow_f[static_cast<std::size_t>(t - 1)] ? ff : fb;
-          if (fl.shape()[1] != H || fl.shape()[2] != W)
-            throw io::FormatError("flo file '" + *p + "': " + std::to_string(fl.shape()[2]) + " x " +
-                                  std::to_string(fl.shape()[1]) + ", the masks are " + std::to_string(W) + " x " + std::to_string(H));
-        }
+        ff = read_flow(flow_f[static_cast<std::size_t>(t - 1)]);
+        fb = read_flow(flow_b[static_cast<std::size_t>(t - 1)]);
       }
       if (own_flow || !c.no_copy_flow) {
         io::write_flo(layout.flow_forward_path(scene, t - 1), ff);
@@ -119,33 +125,48 @@ int run(const Cli& c) {
       if (own_flow) prev_img = io::read_image(images[0]);
       fr.track_ids = tracker.add_frame(fr.masks, nullptr, nullptr, fr.class_ids);
     }
-    masks_kept += static_cast<Index>(std::count_if(fr.track_ids.begin(), fr.track_ids.end(), [](int i) { return i > 0; }));
-    progress.update(t + 1);
-  }
-  const auto& tracks = tracker.tracks();
-  const Index T = static_cast<Index>(tracks.size());
-  if (c.channels == "track" && T > 254)
-    bad(std::to_string(T) + " tracks: more than the 254 channels of --channels track; use --channels frame");
-
-  // Write: segmentation (channel = track id, or the frame's tracked masks in id order), MOTS text.
-  for (Index t = 0; t < F; ++t) {
-    const auto& fr = seq.frames[static_cast<std::size_t>(t)];
+    const Index T = static_cast<Index>(tracker.tracks().size());
+    if (c.channels == "track" && T > 254)
+      bad("frame " + std::to_string(t) + ": more than 254 tracks, the channels of --channels track; use --channels frame");
     std::vector<std::pair<int, Index>> order;
     for (Index k = 0; k < fr.masks.shape()[0]; ++k)
       if (fr.track_ids[static_cast<std::size_t>(k)] > 0) order.push_back({fr.track_ids[static_cast<std::size_t>(k)], k});
     std::sort(order.begin(), order.end());
-    const Index N = c.channels == "track" ? T : static_cast<Index>(order.size());
-    Tensor<float, 3> out({N, H, W});
+    masks_kept += static_cast<Index>(order.size());
+    Tensor<float, 3> out({c.channels == "track" ? T : static_cast<Index>(order.size()), H, W});
     for (std::size_t i = 0; i < order.size(); ++i) {
       const Index ch = c.channels == "track" ? order[i].first - 1 : static_cast<Index>(i);
       std::copy(fr.masks.data() + order[i].second * H * W, fr.masks.data() + (order[i].second + 1) * H * W,
                 out.data() + ch * H * W);
     }
     io::write_mask_stack(layout.segmentation_path(scene, t), out, io::MaskStackLayout::with_channel0);
+    annotate::append_mots_objects(fr, t, mots);
+    if (!c.png_dir.empty()) {
+      std::vector<int> values;
+      for (std::size_t i = 0; i < order.size(); ++i) {
+        if (order[i].first > 999) bad("--png-dir: track " + std::to_string(order[i].first) + " does not fit class * 1000 + id");
+        values.push_back(fr.class_ids[static_cast<std::size_t>(order[i].second)] * 1000 + order[i].first);
+      }
+      Tensor<float, 3> tracked({static_cast<Index>(order.size()), H, W});
+      for (std::size_t i = 0; i < order.size(); ++i)
+        std::copy(fr.masks.data() + order[i].second * H * W, fr.masks.data() + (order[i].second + 1) * H * W,
+                  tracked.data() + static_cast<Index>(i) * H * W);
+      char name[32];
+      std::snprintf(name, sizeof name, "%06lld.png", static_cast<long long>(t));
+      fs::create_directories(c.png_dir);
+      io::write_instance_png((fs::path(c.png_dir) / name).string(), tracked, values);
+    }
+    if (std::find(shown.begin(), shown.end(), t) != shown.end()) {
+      preview_images.push_back(images.empty() ? std::string() : images[static_cast<std::size_t>(t)]);
+      preview_frames.push_back(std::move(fr));
+    }
+    progress.update(t + 1);
   }
+  const auto& tracks = tracker.tracks();
+  const Index T = static_cast<Index>(tracks.size());
   const std::string mots_path = c.mots_out.empty() ? (fs::path(c.output) / "mots" / (scene + ".txt")).string() : c.mots_out;
-  fs::create_directories(fs::path(mots_path).parent_path());
-  io::write_mots_text(mots_path, annotate::to_mots_objects(seq.frames));
+  if (fs::path(mots_path).has_parent_path()) fs::create_directories(fs::path(mots_path).parent_path());
+  io::write_mots_text(mots_path, mots);
   if (!images.empty()) {
     fs::create_directories(layout.dir("image", scene));
     for (Index t = 0; t < F; ++t) {
@@ -158,8 +179,8 @@ int run(const Cli& c) {
   if (!c.intrinsics.empty()) io::write_intrinsics(layout.intrinsics_path(scene), io::read_intrinsics(c.intrinsics));
   add_to_split(layout, c.split, scene);
   const std::string preview_path = c.preview.empty() ? (fs::path(c.output) / "preview" / (scene + ".png")).string() : c.preview;
-  fs::create_directories(fs::path(preview_path).parent_path());
-  io::write_image(preview_path, annotate::preview(seq.frames, images, c.preview_rows));
+  if (fs::path(preview_path).has_parent_path()) fs::create_directories(fs::path(preview_path).parent_path());
+  io::write_image(preview_path, annotate::preview(preview_frames, preview_images));
 
   // Summary.
   std::vector<Index> len;
@@ -195,7 +216,8 @@ int main(int argc, char** argv) {
   Cli c;
   CLI::App app{"insta_dm_annotate: per-frame instance masks + optical flow -> a tracked video instance segmentation "
                "(the paper's auto-annotation, §4.2), written in the KITTI-VIS layout and as KITTI MOTS text"};
-  app.add_option("--masks", c.masks, "per-frame masks: a folder of .npy stacks (sorted) or a KITTI MOTS .txt file")->required();
+  app.add_option("--masks", c.masks, "per-frame masks: a folder of .npy stacks or of 16-bit instance-id PNGs (sorted), "
+                                     "or a KITTI MOTS .txt file")->required();
   app.add_flag("--npy-no-channel0", c.npy_no_channel0, ".npy stacks are (N, H, W) (default: (N+1, H, W), channel 0 skipped)");
   app.add_option("--class", c.default_class, "MOTS class of .npy masks (1 car, 2 pedestrian)")->capture_default_str();
   app.add_option("--flow-f", c.flow_f, "folder of F-1 .flo files, frame i -> i+1 (sorted)");
@@ -218,6 +240,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--mots-out", c.mots_out, "KITTI MOTS text to write (default OUTPUT/mots/SCENE.txt)");
   app.add_option("--preview", c.preview, "preview PNG (default OUTPUT/preview/SCENE.png)");
+  app.add_option("--png-dir", c.png_dir, "also write KITTI MOTS instance PNGs (16-bit, class * 1000 + track id) here");
   app.add_option("--preview-rows", c.preview_rows, "frames in the preview")->capture_default_str();
   app.add_flag("--quiet", c.quiet, "no progress bar");
   CLI11_PARSE(app, argc, argv);

@@ -139,8 +139,8 @@ int main(int argc, char** argv) {
                 static_cast<long long>(scenes), static_cast<long long>(frames), static_cast<long long>(W),
                 static_cast<long long>(H), static_cast<long long>(objects), static_cast<unsigned long long>(seed),
                 static_cast<long long>(gt_min));
-    std::printf("%-6s %-5s %7s %7s %7s %5s %6s %5s %5s %6s\n", "level", "flow", "sMOTSA", "MOTSA", "MOTSP", "IDS", "TP", "FP",
-                "FN", "tracks");
+    std::printf("%-6s %-5s %7s %7s %7s %5s %6s %5s %5s %6s | %12s\n", "level", "flow", "sMOTSA", "MOTSA", "MOTSP", "IDS", "TP",
+                "FP", "FN", "tracks", "sMOTSA(IDS0)");
     for (std::size_t li = 0; li < levels.size(); ++li) {
       const synthetic::SegmenterErrors e = synthetic::SegmenterErrors::at_level(levels[li]);
       for (int flow_kind = 0; flow_kind < (dis ? 2 : 1); ++flow_kind) {
@@ -162,13 +162,13 @@ int main(int argc, char** argv) {
           for (const auto& [c, cnt] : tracking::evaluate_mots(r.gt, hyp)) all += cnt;
           tracks += static_cast<Index>(tr.tracks.size());
         }
-        std::printf("%-6.2f %-5s %7.1f %7.1f %7.1f %5lld %6lld %5lld %5lld %6lld\n", levels[li], flow_kind ? "DIS" : "exact",
+        std::printf("%-6.2f %-5s %7.1f %7.1f %7.1f %5lld %6lld %5lld %5lld %6lld | %12.1f\n", levels[li], flow_kind ? "DIS" : "exact",
                     100 * all.smotsa(), 100 * all.motsa(), 100 * all.motsp(), static_cast<long long>(all.ids),
                     static_cast<long long>(all.tp), static_cast<long long>(all.fp), static_cast<long long>(all.fn),
-                    static_cast<long long>(tracks));
+                    static_cast<long long>(tracks), 100 * all.smotsa(false));
       }
     }
-    std::printf("(all classes; sMOTSA and MOTSA count IDS; the paper's variant adds IDS back)\n%.1f s\n",
+    std::printf("(all classes; sMOTSA and MOTSA count IDS, sMOTSA(IDS0) is the paper's variant)\n%.1f s\n",
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
     return 0;
   } catch (const std::exception& e) {

@@ -3,9 +3,11 @@
 //
 //   insta_dm_eval_mots --gt instances_txt --pred KITTI_VIS/mots [--json metrics.json]
 //
-// --gt and --pred are both KITTI MOTS .txt files, or both folders of them (one sequence per file,
-// matched by name; a sequence missing from --pred counts as empty).
+// --gt and --pred are both KITTI MOTS .txt files, or both folders of sequences matched by name:
+// .txt files (instances_txt/0002.txt) or folders of instance PNGs (instances/0002/000000.png); a
+// sequence missing from --pred counts as empty.
 // Exit status: 0 success, 2 bad command line or input files, 1 anything else.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <exception>
@@ -61,26 +63,40 @@ int main(int argc, char** argv) {
       if (!fs::is_regular_file(pred)) throw std::invalid_argument("--gt is a file, so --pred must be one: '" + pred + "'");
       seqs.push_back({gt, pred});
     } else {
-      for (const std::string& g : annotate::sorted_files(gt, {".txt"})) {
+      if (!fs::is_directory(pred)) throw std::invalid_argument("--gt is a folder, so --pred must be one: '" + pred + "'");
+      std::vector<std::string> names = annotate::sorted_files(gt, {".txt"});
+      if (names.empty())
+        for (const auto& e : fs::directory_iterator(gt))
+          if (e.is_directory()) names.push_back(e.path().string());
+      std::sort(names.begin(), names.end());
+      for (const std::string& g : names) {
         const fs::path p = fs::path(pred) / fs::path(g).filename();
-        if (!fs::is_directory(pred)) throw std::invalid_argument("--gt is a folder, so --pred must be one: '" + pred + "'");
-        seqs.push_back({g, fs::is_regular_file(p) ? p.string() : std::string()});
+        seqs.push_back({g, fs::exists(p) ? p.string() : std::string()});
       }
-      if (seqs.empty()) throw std::invalid_argument("--gt '" + gt + "' holds no .txt files");
+      if (seqs.empty()) throw std::invalid_argument("--gt '" + gt + "' holds no .txt files or sequence folders");
     }
-    std::map<int, tracking::MotsCounts> total;
+    tracking::MotsAccumulator acc(opt);
     for (const auto& [g, p] : seqs) {
-      const annotate::MaskSequence gs = annotate::read_mask_sequence(g, true, 0);
-      annotate::MaskSequence ps;
-      if (!p.empty()) ps = annotate::read_mask_sequence(p, true, 0, static_cast<Index>(gs.frames.size()), gs.height, gs.width);
-      if (!p.empty() && !ps.frames.empty() && (ps.height != gs.height || ps.width != gs.width))
-        throw std::invalid_argument("'" + p + "' has masks of " + std::to_string(ps.width) + " x " + std::to_string(ps.height) +
-                                    ", its ground truth '" + g + "' " + std::to_string(gs.width) + " x " + std::to_string(gs.height));
-      if (ps.frames.size() > gs.frames.size())
-        throw std::invalid_argument("'" + p + "' has frames up to " + std::to_string(ps.frames.size() - 1) +
-                                    ", its ground truth only up to " + std::to_string(gs.frames.size() - 1));
-      for (auto& [cls, cnt] : tracking::evaluate_mots(gs.frames, ps.frames, opt)) total[cls] += cnt;
+      const annotate::MaskSource gs(g, true, 0);
+      if (!p.empty()) {
+        const annotate::MaskSource ps(p, true, 0, gs.num_frames(), gs.height(), gs.width());
+        if (ps.height() != gs.height() || ps.width() != gs.width())
+          throw std::invalid_argument("'" + p + "' has masks of " + std::to_string(ps.width()) + " x " + std::to_string(ps.height()) +
+                                      ", its ground truth '" + g + "' " + std::to_string(gs.width()) + " x " +
+                                      std::to_string(gs.height()));
+        if (ps.num_frames() > gs.num_frames())
+          throw std::invalid_argument("'" + p + "' has frames up to " + std::to_string(ps.num_frames() - 1) +
+                                      ", its ground truth '" + g + "' only up to " + std::to_string(gs.num_frames() - 1));
+        for (Index t = 0; t < gs.num_frames(); ++t) {
+          const tracking::InstanceFrame h = ps.frame(t);
+          acc.add_frame(gs.frame(t), &h);
+        }
+      } else {
+        for (Index t = 0; t < gs.num_frames(); ++t) acc.add_frame(gs.frame(t));
+      }
+      acc.end_sequence();
     }
+    std::map<int, tracking::MotsCounts> total = acc.counts();
     if (!classes.empty()) {
       std::map<int, tracking::MotsCounts> sel;
       for (int c : classes) sel[c] = total[c];

@@ -67,6 +67,7 @@ from ._insta_dm import (  # noqa: F401
     translation_prior_loss_backward,
     upsample_intrinsics,
 )
+from ._insta_dm import tracking  # noqa: F401  (auto-annotation, RLE, MOTS measures)
 
 __all__ = [name for name in dir() if not name.startswith("_")] + ["__version__"]
 

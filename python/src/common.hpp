@@ -65,6 +65,7 @@ void bind_synthesis(py::module_& m);  // synthesis.cpp: masks, instance-wise rec
 void bind_objective(py::module_& m);  // objective.cpp: InstanceWiseSynthesis, Objective
 void bind_training_objective(py::module_& m);  // training_objective.cpp: TrainingObjective
 void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 21-25)
+void bind_tracking(py::module_& m);   // tracking.cpp: auto-annotation, RLE, MOTS measures (submodule)
 
 // ---------------------------------------------------------------------------------------------
 // Messages

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -88,96 +89,130 @@ inline Tensor<float, 3> select(const Tensor<float, 3>& m, const std::vector<Inde
 }
 }  // namespace detail
 
-/// MOTS counts of one sequence for class `class_id`: gt[t] and hyp[t] are frame t's masks (a
-/// missing frame at the end of hyp counts as empty; all frames of both the same H x W).
-inline MotsCounts evaluate_mots_class(const std::vector<InstanceFrame>& gt, const std::vector<InstanceFrame>& hyp,
-                                      int class_id, const MotsOptions& options = {}) {
+namespace detail {
+
+/// One frame of one class: updates `c` and the predecessors `last_hyp` (ground-truth track -> id of
+/// its last corresponding hypothesis). hyp may be null (no hypotheses in this frame).
+inline void mots_frame(const InstanceFrame& g, const InstanceFrame* hyp, int class_id, const MotsOptions& options,
+                       std::size_t t, MotsCounts& c, std::map<int, int>& last_hyp) {
   constexpr const char* fn = "evaluate_mots";
-  if (hyp.size() > gt.size())
-    insta_dm::detail::fail(fn, "the hypothesis has " + std::to_string(hyp.size()) + " frames, the ground truth only " +
-                                   std::to_string(gt.size()));
-  MotsCounts c;
-  std::map<int, int> last_hyp;  // ground-truth track -> id of its last corresponding hypothesis
-  for (std::size_t t = 0; t < gt.size(); ++t) {
-    const InstanceFrame& g = gt[t];
-    detail::check_frame(fn, "ground-truth", g, t);
-    const Index H = g.masks.shape()[1], W = g.masks.shape()[2];
-    std::vector<Index> gk, ik, hk;
-    const std::vector<Index> g_area = mask_areas(g.masks);
-    for (Index k = 0; k < g.masks.shape()[0]; ++k) {
-      if (g_area[static_cast<std::size_t>(k)] == 0) continue;
-      const int cl = g.class_ids[static_cast<std::size_t>(k)];
-      if (cl == class_id) gk.push_back(k);
-      else if (options.ignore_class >= 0 && cl == options.ignore_class) ik.push_back(k);
-    }
-    Tensor<float, 3> hm({0, H, W});
-    std::vector<int> hid;
-    if (t < hyp.size()) {
-      const InstanceFrame& h = hyp[t];
-      detail::check_frame(fn, "hypothesis", h, t);
-      if (h.masks.shape()[0] > 0 && (h.masks.shape()[1] != H || h.masks.shape()[2] != W))
-        insta_dm::detail::fail(fn, "hypothesis frame " + std::to_string(t) + " has masks " + shape_string(h.masks.shape()) +
-                                       ", the ground truth (*, " + std::to_string(H) + ", " + std::to_string(W) + ")");
-      const std::vector<Index> h_area = mask_areas(h.masks);
-      for (Index k = 0; k < h.masks.shape()[0]; ++k)
-        if (h.class_ids[static_cast<std::size_t>(k)] == class_id && h_area[static_cast<std::size_t>(k)] > 0) hk.push_back(k);
-      hm = detail::select(h.masks, hk);
-      for (Index k : hk) hid.push_back(h.track_ids[static_cast<std::size_t>(k)]);
-    }
-    const Tensor<float, 3> gm = detail::select(g.masks, gk);
-    const Tensor<double, 2> iou = mask_iou(gm, hm);
-    const std::vector<int> match = match_iou(iou, options.iou_threshold, MatchRule::greedy);
-    std::vector<char> hyp_used(hk.size(), 0);
-    c.gt += static_cast<Index>(gk.size());
-    c.hypotheses += static_cast<Index>(hk.size());
-    for (std::size_t i = 0; i < gk.size(); ++i) {
-      const int j = match[i];
-      if (j < 0) {
-        ++c.fn;
-        continue;
-      }
-      hyp_used[static_cast<std::size_t>(j)] = 1;
-      ++c.tp;
-      c.soft_tp += iou(static_cast<Index>(i), j);
-      const int gid = g.track_ids[static_cast<std::size_t>(gk[i])], h_id = hid[static_cast<std::size_t>(j)];
-      const auto it = last_hyp.find(gid);
-      if (it != last_hyp.end() && it->second != h_id) ++c.ids;
-      last_hyp[gid] = h_id;
-    }
-    // Unmatched hypotheses: FP unless mostly inside the ignore regions.
-    std::vector<Index> unmatched;
-    for (std::size_t j = 0; j < hk.size(); ++j)
-      if (!hyp_used[j]) unmatched.push_back(static_cast<Index>(j));
-    if (unmatched.empty()) continue;
-    std::vector<char> ignore(static_cast<std::size_t>(H * W), 0);
-    for (Index k : ik)
-      for (Index p = 0; p < H * W; ++p) ignore[static_cast<std::size_t>(p)] |= g.masks.data()[k * H * W + p] > 0.5f;
-    for (Index j : unmatched) {
-      Index area = 0, inside = 0;
-      for (Index p = 0; p < H * W; ++p)
-        if (hm.data()[j * H * W + p] > 0.5f) {
-          ++area;
-          inside += ignore[static_cast<std::size_t>(p)];
-        }
-      if (area > 0 && double(inside) / double(area) > options.ignore_overlap)
-        ++c.ignored;
-      else
-        ++c.fp;
-    }
+  check_frame(fn, "ground-truth", g, t);
+  const Index H = g.masks.shape()[1], W = g.masks.shape()[2];
+  std::vector<Index> gk, ik, hk;
+  const std::vector<Index> g_area = mask_areas(g.masks);
+  for (Index k = 0; k < g.masks.shape()[0]; ++k) {
+    if (g_area[static_cast<std::size_t>(k)] == 0) continue;
+    const int cl = g.class_ids[static_cast<std::size_t>(k)];
+    if (cl == class_id) gk.push_back(k);
+    else if (options.ignore_class >= 0 && cl == options.ignore_class) ik.push_back(k);
   }
-  return c;
+  Tensor<float, 3> hm({0, H, W});
+  std::vector<int> hid;
+  if (hyp) {
+    const InstanceFrame& h = *hyp;
+    check_frame(fn, "hypothesis", h, t);
+    if (h.masks.shape()[0] > 0 && (h.masks.shape()[1] != H || h.masks.shape()[2] != W))
+      insta_dm::detail::fail(fn, "hypothesis frame " + std::to_string(t) + " has masks " + shape_string(h.masks.shape()) +
+                                     ", the ground truth (*, " + std::to_string(H) + ", " + std::to_string(W) + ")");
+    const std::vector<Index> h_area = mask_areas(h.masks);
+    for (Index k = 0; k < h.masks.shape()[0]; ++k)
+      if (h.class_ids[static_cast<std::size_t>(k)] == class_id && h_area[static_cast<std::size_t>(k)] > 0) hk.push_back(k);
+    hm = select(h.masks, hk);
+    for (Index k : hk) hid.push_back(h.track_ids[static_cast<std::size_t>(k)]);
+  }
+  const Tensor<float, 3> gm = select(g.masks, gk);
+  const Tensor<double, 2> iou = mask_iou(gm, hm);
+  const std::vector<int> match = match_iou(iou, options.iou_threshold, MatchRule::greedy);
+  std::vector<char> hyp_used(hk.size(), 0);
+  c.gt += static_cast<Index>(gk.size());
+  c.hypotheses += static_cast<Index>(hk.size());
+  for (std::size_t i = 0; i < gk.size(); ++i) {
+    const int j = match[i];
+    if (j < 0) {
+      ++c.fn;
+      continue;
+    }
+    hyp_used[static_cast<std::size_t>(j)] = 1;
+    ++c.tp;
+    c.soft_tp += iou(static_cast<Index>(i), j);
+    const int gid = g.track_ids[static_cast<std::size_t>(gk[i])], h_id = hid[static_cast<std::size_t>(j)];
+    const auto it = last_hyp.find(gid);
+    if (it != last_hyp.end() && it->second != h_id) ++c.ids;
+    last_hyp[gid] = h_id;
+  }
+  // Unmatched hypotheses: FP unless mostly inside the ignore regions.
+  std::vector<Index> unmatched;
+  for (std::size_t j = 0; j < hk.size(); ++j)
+    if (!hyp_used[j]) unmatched.push_back(static_cast<Index>(j));
+  if (unmatched.empty()) return;
+  std::vector<char> ignore(static_cast<std::size_t>(H * W), 0);
+  for (Index k : ik)
+    for (Index p = 0; p < H * W; ++p) ignore[static_cast<std::size_t>(p)] |= g.masks.data()[k * H * W + p] > 0.5f;
+  for (Index j : unmatched) {
+    Index area = 0, inside = 0;
+    for (Index p = 0; p < H * W; ++p)
+      if (hm.data()[j * H * W + p] > 0.5f) {
+        ++area;
+        inside += ignore[static_cast<std::size_t>(p)];
+      }
+    if (area > 0 && double(inside) / double(area) > options.ignore_overlap)
+      ++c.ignored;
+    else
+      ++c.fp;
+  }
 }
 
-/// Counts per class (every class of the ground truth and the hypotheses but the ignore class).
+}  // namespace detail
+
+/// The MOTS counts accumulated frame by frame, per class (so that long sequences need not be held
+/// in memory): add_frame for each frame of a sequence in order, end_sequence between sequences
+/// (IDS never cross sequences).
+class MotsAccumulator {
+ public:
+  explicit MotsAccumulator(const MotsOptions& options = {}) : options_(options) {
+    if (!(options.iou_threshold >= 0.5 && options.iou_threshold < 1))
+      insta_dm::detail::fail("MotsAccumulator", "option 'iou_threshold' must be in [0.5, 1) (one-to-one matches), got " +
+                                                    std::to_string(options.iou_threshold));
+  }
+  /// Frame t of the current sequence; hyp null or empty when nothing was predicted.
+  void add_frame(const InstanceFrame& gt, const InstanceFrame* hyp = nullptr) {
+    std::set<int> classes;
+    for (int c : gt.class_ids) classes.insert(c);
+    if (hyp)
+      for (int c : hyp->class_ids) classes.insert(c);
+    classes.erase(options_.ignore_class);
+    for (int c : classes) detail::mots_frame(gt, hyp, c, options_, frame_, counts_[c], last_hyp_[c]);
+    ++frame_;
+  }
+  void end_sequence() {
+    last_hyp_.clear();
+    frame_ = 0;
+  }
+  const std::map<int, MotsCounts>& counts() const { return counts_; }
+  MotsCounts total() const {
+    MotsCounts all;
+    for (const auto& [c, n] : counts_) all += n;
+    return all;
+  }
+
+ private:
+  MotsOptions options_;
+  std::map<int, MotsCounts> counts_;
+  std::map<int, std::map<int, int>> last_hyp_;
+  std::size_t frame_ = 0;
+};
+
+/// Counts per class (every class of the ground truth and the hypotheses but the ignore class) of
+/// one sequence: gt[t] and hyp[t] are frame t's masks (missing frames at the end of hyp count as
+/// empty; all frames the same H x W).
 inline std::map<int, MotsCounts> evaluate_mots(const std::vector<InstanceFrame>& gt, const std::vector<InstanceFrame>& hyp,
                                                const MotsOptions& options = {}) {
-  std::map<int, MotsCounts> out;
-  for (const auto* seq : {&gt, &hyp})
-    for (const InstanceFrame& f : *seq)
-      for (int c : f.class_ids)
-        if (c != options.ignore_class) out[c];
-  for (auto& [cls, counts] : out) counts = evaluate_mots_class(gt, hyp, cls, options);
-  return out;
+  if (hyp.size() > gt.size())
+    insta_dm::detail::fail("evaluate_mots", "the hypothesis has " + std::to_string(hyp.size()) +
+                                                " frames, the ground truth only " + std::to_string(gt.size()));
+  MotsAccumulator acc(options);
+  for (std::size_t t = 0; t < gt.size(); ++t) acc.add_frame(gt[t], t < hyp.size() ? &hyp[t] : nullptr);
+  return acc.counts();
 }
 
 }  // namespace insta_dm::tracking
