@@ -21,7 +21,7 @@
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/mots.hpp>
 #include <insta_dm/io/mots_png.hpp>
-#include <insta_dm/io/stb_impl.hpp>
+#include <insta_dm/io/image.hpp>
 #include <insta_dm/tracking/tracker.hpp>
 
 #include "common.hpp"

@@ -17,7 +17,7 @@
 
 #include <CLI/CLI.hpp>
 #include <insta_dm/io/mots.hpp>
-#include <insta_dm/io/stb_impl.hpp>
+#include <insta_dm/io/image.hpp>
 #include <insta_dm/synthetic/dataset.hpp>
 #include <insta_dm/synthetic/segmenter.hpp>
 #include <insta_dm/tracking/mots_metrics.hpp>
