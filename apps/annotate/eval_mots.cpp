@@ -59,8 +59,8 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   try {
     std::vector<std::pair<std::string, std::string>> seqs;  // (gt file, pred file or "")
-    if (fs::is_regular_file(gt)) {
-      if (!fs::is_regular_file(pred)) throw std::invalid_argument("--gt is a file, so --pred must be one: '" + pred + "'");
+    if (fs::is_regular_file(gt)) {  // one sequence: --pred a .txt file or a folder of PNGs
+      if (!fs::exists(pred)) throw std::invalid_argument("--pred '" + pred + "' does not exist");
       seqs.push_back({gt, pred});
     } else {
       if (!fs::is_directory(pred)) throw std::invalid_argument("--gt is a folder, so --pred must be one: '" + pred + "'");
@@ -70,8 +70,12 @@ int main(int argc, char** argv) {
           if (e.is_directory()) names.push_back(e.path().string());
       std::sort(names.begin(), names.end());
       for (const std::string& g : names) {
-        const fs::path p = fs::path(pred) / fs::path(g).filename();
-        seqs.push_back({g, fs::exists(p) ? p.string() : std::string()});
+        // The same sequence name in --pred, as a .txt file or a folder of PNGs.
+        const std::string stem = fs::path(g).stem().string();
+        std::string found;
+        for (const fs::path& p : {fs::path(pred) / (stem + ".txt"), fs::path(pred) / stem})
+          if (found.empty() && fs::exists(p)) found = p.string();
+        seqs.push_back({g, found});
       }
       if (seqs.empty()) throw std::invalid_argument("--gt '" + gt + "' holds no .txt files or sequence folders");
     }

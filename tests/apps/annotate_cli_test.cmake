@@ -60,6 +60,30 @@ string(JSON gt GET "${json}" all GT)
 if(NOT smotsa MATCHES "^100(\\.0*)?$" OR NOT ids EQUAL 0 OR gt LESS 3)
   message(FATAL_ERROR "exact masks + exact flow: expected sMOTSA 100 and IDS 0 over >= 3 masks, got ${json}")
 endif()
+# KITTI MOTS instance PNGs: written by --png-dir, read back as --masks (re-tracked) and by the
+# evaluation as a folder of sequence folders.
+run(0 ${ANNOTATE} --masks ${data}/segmenter/synth_0000 --npy-no-channel0 --flow-f ${data}/flow_f/synth_0000
+    --flow-b ${data}/flow_b/synth_0000 --output ${WORK}/vis_png --scene synth_0000 --min-pixels 50
+    --png-dir ${WORK}/png/synth_0000 --quiet)
+if(NOT EXISTS ${WORK}/png/synth_0000/000004.png)
+  message(FATAL_ERROR "annotate --png-dir: no 000004.png")
+endif()
+file(COPY ${data}/mots_gt/synth_0000.txt DESTINATION ${WORK}/gt_one)
+run(0 ${EVAL} --gt ${WORK}/gt_one --pred ${WORK}/png --json ${WORK}/png.json)
+file(READ ${WORK}/png.json json)
+string(JSON smotsa GET "${json}" classes 1 sMOTSA)
+if(NOT smotsa MATCHES "^100(\\.0*)?$")
+  message(FATAL_ERROR "PNG prediction of scene 0: expected sMOTSA 100 for cars, got ${json}")
+endif()
+run(0 ${ANNOTATE} --masks ${WORK}/png/synth_0000 --flow-f ${data}/flow_f/synth_0000 --flow-b ${data}/flow_b/synth_0000
+    --output ${WORK}/vis_from_png --scene synth_0000 --quiet)
+run(0 ${EVAL} --gt ${data}/mots_gt/synth_0000.txt --pred ${WORK}/vis_from_png/mots/synth_0000.txt --json ${WORK}/m2.json)
+file(READ ${WORK}/m2.json json)
+string(JSON smotsa GET "${json}" all sMOTSA)
+if(NOT smotsa MATCHES "^100(\\.0*)?$")
+  message(FATAL_ERROR "re-tracked PNG masks: expected sMOTSA 100, got ${json}")
+endif()
+
 # Folders of sequences: a missing prediction counts as empty (all FN).
 file(MAKE_DIRECTORY ${WORK}/pred_dir)
 run(0 ${EVAL} --gt ${data}/mots_gt --pred ${WORK}/pred_dir --json ${WORK}/empty.json)
