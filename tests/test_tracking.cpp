@@ -127,6 +127,10 @@ TEST_CASE("IoU: plain and carried along the flow", "[tracking]") {
   for (Index y = 0; y < H; ++y) half(y, 2) = 0;
   const auto c1 = tracking::carried_iou(tgt, boxes(H, W, {{3, 1, 4, 3}}), flow, half);
   CHECK(c1(0, 0) == 1.0);
+  // A non-finite flow carries nothing, even where the caller calls it consistent.
+  Tensor<float, 3> nan_flow = uniform_flow(H, W, std::nanf(""), 0);
+  CHECK(tracking::carried_iou(tgt, ref, nan_flow, Tensor<float, 2>({H, W}, 1.0f))(0, 1) == 0.0);
+  CHECK(tracking::flow_consistency(nan_flow, flow)(1, 1) == 0.0f);
   CHECK_THROWS_AS(tracking::carried_iou(tgt, boxes(3, 3, {}), flow, consistent), std::invalid_argument);
 }
 

@@ -13,6 +13,7 @@
 #include "instance_batch.hpp"
 #include "instance_synthesis.hpp"
 #include "io/flo.hpp"
+#include "io/mots.hpp"
 #include "io/npy.hpp"
 #include "losses.hpp"
 #include "masks.hpp"
@@ -25,6 +26,8 @@
 #include "ssim.hpp"
 #include "synthetic/render.hpp"
 #include "tensor.hpp"
+#include "tracking/mots_metrics.hpp"
+#include "tracking/tracker.hpp"
 #include "warp.hpp"
 // Not included (they need libpng and libjpeg at link time, see io/image.hpp): io/image.hpp,
 // io/kitti_vis.hpp, synthetic/dataset.hpp.

@@ -1,7 +1,8 @@
 // python/src/tracking.cpp: the auto-annotation (insta_dm/tracking/, paper §4.2), COCO RLE and the
 // MOTS measures (io/mots.hpp, tracking/mots_metrics.hpp) as the submodule insta_dm.tracking.
-// Arrays are copied in (float32 masks and flows, any numeric dtype accepted) and out; the
-// library's checks raise ValueError, malformed RLE strings too.
+// Arrays are copied in (float32 masks and flows, any numeric dtype accepted) and out, and the GIL
+// is released around the library calls; the library's checks raise ValueError, malformed RLE
+// strings too.
 #include <map>
 
 #include <insta_dm/io/mots.hpp>
@@ -89,19 +90,26 @@ void bind_tracking(py::module_& parent) {
       "flow_consistency",
       [](const farray& flow_ab, const farray& flow_ba, double alpha1, double alpha2) {
         tracking::FlowConsistencyOptions o{alpha1, alpha2};
-        return to_numpy(tracking::flow_consistency(to_tensor<3>(flow_ab, "flow_ab"), to_tensor<3>(flow_ba, "flow_ba"), o));
+        const Tensor<float, 3> a = to_tensor<3>(flow_ab, "flow_ab"), b = to_tensor<3>(flow_ba, "flow_ba");
+        return to_numpy(released([&] { return tracking::flow_consistency(a, b, o); }));
       },
       "flow_ab"_a, "flow_ba"_a, "alpha1"_a = 0.01, "alpha2"_a = 0.5,
       "(H, W) 1 where |f_ab + f_ba(warped)|^2 < alpha1 (|f_ab|^2 + |f_ba(warped)|^2) + alpha2 and the point stays in view "
       "(UnFlow). Flows (2, H, W).");
   m.def(
-      "mask_iou", [](const farray& a, const farray& b) { return to_numpy(tracking::mask_iou(to_tensor<3>(a, "a"), to_tensor<3>(b, "b"))); },
+      "mask_iou",
+      [](const farray& a, const farray& b) {
+        const Tensor<float, 3> ta = to_tensor<3>(a, "a"), tb = to_tensor<3>(b, "b");
+        return to_numpy(released([&] { return tracking::mask_iou(ta, tb); }));
+      },
       "a"_a, "b"_a, "IoU table (Na, Nb) of two mask stacks (N, H, W).");
   m.def(
       "carried_iou",
       [](const farray& t, const farray& r, const farray& f, const farray& c) {
-        return to_numpy(tracking::carried_iou(to_tensor<3>(t, "target_masks"), to_tensor<3>(r, "reference_masks"),
-                                              to_tensor<3>(f, "flow_tr"), to_tensor<2>(c, "consistent")));
+        const Tensor<float, 3> tt = to_tensor<3>(t, "target_masks"), tr = to_tensor<3>(r, "reference_masks"),
+                               tf = to_tensor<3>(f, "flow_tr");
+        const Tensor<float, 2> tc = to_tensor<2>(c, "consistent");
+        return to_numpy(released([&] { return tracking::carried_iou(tt, tr, tf, tc); }));
       },
       "target_masks"_a, "reference_masks"_a, "flow_tr"_a, "consistent"_a,
       "IoU table (Nt, Nr) of the target masks and the reference masks carried along flow_tr, on consistent pixels.");
@@ -129,7 +137,8 @@ void bind_tracking(py::module_& parent) {
             Tensor<float, 3> b, f;
             if (flow_to_prev) b = to_tensor<3>(*flow_to_prev, "flow_to_prev");
             if (flow_from_prev) f = to_tensor<3>(*flow_from_prev, "flow_from_prev");
-            return tr.add_frame(m, flow_to_prev ? &b : nullptr, flow_from_prev ? &f : nullptr, class_ids.value_or(std::vector<int>{}));
+            const std::vector<int> cls = class_ids.value_or(std::vector<int>{});
+            return released([&] { return tr.add_frame(m, flow_to_prev ? &b : nullptr, flow_from_prev ? &f : nullptr, cls); });
           },
           "masks"_a, "flow_to_prev"_a = py::none(), "flow_from_prev"_a = py::none(), "class_ids"_a = py::none(),
           "Track id of each mask (N, H, W) of the next frame (0: dropped). flow_to_prev: this -> previous frame (flow_b), "
@@ -175,7 +184,8 @@ void bind_tracking(py::module_& parent) {
       "evaluate_mots",
       [](const py::list& gt, const py::list& hyp, double iou_threshold, int ignore_class, double ignore_overlap) {
         tracking::MotsOptions o{iou_threshold, ignore_class, ignore_overlap};
-        const auto r = tracking::evaluate_mots(frames_from(gt, "gt"), frames_from(hyp, "hyp"), o);
+        const std::vector<tracking::InstanceFrame> g = frames_from(gt, "gt"), h = frames_from(hyp, "hyp");
+        const auto r = released([&] { return tracking::evaluate_mots(g, h, o); });
         py::dict out;
         tracking::MotsCounts all;
         for (const auto& [cls, c] : r) {

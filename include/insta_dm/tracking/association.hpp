@@ -86,6 +86,7 @@ inline Tensor<double, 2> carried_iou(const Tensor<float, 3>& target_masks, const
     for (Index x = 0; x < W; ++x) {
       if (consistent(y, x) == 0.0f) continue;
       const double fx = std::round(double(x) + flow_tr(0, y, x)), fy = std::round(double(y) + flow_tr(1, y, x));
+      if (!std::isfinite(fx) || !std::isfinite(fy)) continue;  // no defined carried value
       const Index xs = static_cast<Index>(std::clamp(fx, 0.0, double(W - 1)));
       const Index ys = static_cast<Index>(std::clamp(fy, 0.0, double(H - 1)));
       on_t.clear();
