@@ -14,11 +14,10 @@
 
 #include <unistd.h>  // getpid: one temp folder per process
 
-#include <insta_dm/io/stb_impl.hpp>  // this test program's one copy of the stb implementations
 #include <insta_dm/camera.hpp>
 #include <insta_dm/io/cityscapes.hpp>
+#include <insta_dm/io/image.hpp>
 #include <insta_dm/io/kitti_raw.hpp>
-#include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/resize.hpp>
 #include <insta_dm/synthetic/kitti_raw_export.hpp>
 

@@ -18,8 +18,6 @@
 
 #include <CLI/CLI.hpp>
 
-#include <insta_dm/io/stb_impl.hpp>  // the stb implementations, once per program
-
 #include "prepare.hpp"
 
 namespace {

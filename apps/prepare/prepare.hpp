@@ -17,6 +17,7 @@
 
 #include <insta_dm/camera.hpp>
 #include <insta_dm/io/cityscapes.hpp>
+#include <insta_dm/io/image.hpp>
 #include <insta_dm/io/kitti_raw.hpp>
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/npy.hpp>

@@ -18,6 +18,7 @@
 // left = -x, up = -y of the camera); the other fields are 0.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -28,8 +29,9 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
+#include "../io/image.hpp"
 #include "../io/kitti_raw.hpp"
-#include "../io/kitti_vis.hpp"  // write_image (io/image.hpp)
+#include "../io/npy.hpp"
 #include "render.hpp"
 #include "scene.hpp"
 
@@ -140,7 +142,7 @@ inline io::KittiRawDrive write_kitti_raw_drive(const std::string& raw_root, cons
       if (io::detail::read_file_bytes(p, fn) != text)
         insta_dm::detail::fail(fn, "'" + p + "' exists with another calibration (another image size or K): use another options.date");
     } else {
-      io::detail::write_text(p, text, fn);
+      io::detail::write_file_bytes(p, text, fn);
     }
   }
 
@@ -173,7 +175,7 @@ inline io::KittiRawDrive write_kitti_raw_drive(const std::string& raw_root, cons
     fields[8] = d.z();
     fields[9] = -d.x();
     fields[10] = -d.y();
-    io::detail::write_text((dir / "oxts/data" / (frame + ".txt")).string(), detail::kitti_numbers(fields, 30) + "\n", fn);
+    io::detail::write_file_bytes((dir / "oxts/data" / (frame + ".txt")).string(), detail::kitti_numbers(fields, 30) + "\n", fn);
     if (progress) progress(t + 1, F);
   }
   io::KittiRawDrive k;
