@@ -266,6 +266,7 @@ TEST_CASE("velodyne depth map: exact on known planes, nearest point per pixel, i
     CHECK(io::detail::round_half_even(3.5) == 4.0);
     CHECK(io::detail::round_half_even(-0.5) == 0.0);
     CHECK(io::detail::round_half_even(0.49) == 0.0);
+    CHECK(std::string(io::to_string(io::KittiDepthPixels::reference)) == "reference");
   }
 }
 

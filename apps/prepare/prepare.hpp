@@ -312,13 +312,21 @@ inline Summary prepare_kitti_depth(const KittiDepthOptions& o, const Progress& p
       throw std::runtime_error("'" + o.files + "' line " + std::to_string(lineno) + ": drive " + r.drive_id + " is not under '" + o.raw + "'");
     refs.push_back({r, io::detail::trim(line)});
   }
+  // Every calibration file is read before anything is written.
+  std::map<std::string, std::pair<io::KittiCameraCalib, io::KittiVeloToCam>> calib;  // by calib_dir and camera
+  auto key_of = [&](const KittiFrameRef& r) { return drives.at(r.drive_id).calib_dir + "#" + std::to_string(r.camera); };
+  for (const auto& [r, text] : refs)
+    if (!calib.count(key_of(r))) {
+      const io::KittiRawDrive& d = drives.at(r.drive_id);
+      calib.emplace(key_of(r), std::make_pair(io::kitti_camera_calib(io::read_kitti_calib(d.cam_to_cam_path()), r.camera),
+                                              io::kitti_velo_to_cam(io::read_kitti_calib(d.velo_to_cam_path()))));
+    }
   check_output(o.output, o.force);
   std::string listing;
   for (std::size_t i = 0; i < refs.size(); ++i) {
     const KittiFrameRef& r = refs[i].first;
     const io::KittiRawDrive& d = drives.at(r.drive_id);
-    const io::KittiCameraCalib cam = io::kitti_camera_calib(io::read_kitti_calib(d.cam_to_cam_path()), r.camera);
-    const io::KittiVeloToCam velo = io::kitti_velo_to_cam(io::read_kitti_calib(d.velo_to_cam_path()));
+    const auto& [cam, velo] = calib.at(key_of(r));
     const Tensor<float, 2> depth = io::velodyne_depth_map(io::read_velodyne(d.velodyne_path(r.frame)), velo, cam, o.depth_pixels);
     char name[32];
     std::snprintf(name, sizeof name, "%06zu.npy", i);
