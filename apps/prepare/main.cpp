@@ -85,6 +85,7 @@ void add_image_options(CLI::App* c, prepare::ImageOptions& o) {
 int main(int argc, char** argv) {
   CLI::App app{"insta_dm_prepare: KITTI raw and Cityscapes into the training layout (docs/dataset_layout.md)"};
   app.require_subcommand(1);
+  app.fallthrough();  // -q after the subcommand too
   bool quiet = false;
   app.add_flag("-q,--quiet", quiet, "no progress bar and no summary");
 

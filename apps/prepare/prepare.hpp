@@ -421,6 +421,8 @@ struct SyntheticRawOptions {
 inline Summary prepare_synthetic_raw(const SyntheticRawOptions& o, const Progress& progress = {}) {
   Summary s;
   check_output(o.output, o.force);
+  if (o.force)  // the exporter refuses a date folder calibrated for another camera: --force replaces it
+    for (const char* f : {"calib_cam_to_cam.txt", "calib_velo_to_cam.txt"}) fs::remove(fs::path(o.output) / o.exporter.date / f);
   const long long total = static_cast<long long>(o.num_scenes) * static_cast<long long>(o.scene.num_frames);
   for (Index i = 0; i < o.num_scenes; ++i) {
     synthetic::SceneConfig c = o.scene;

@@ -72,6 +72,9 @@ foreach(d 1 2 3)
 endforeach()
 run(1 ${PREPARE} synthetic-kitti-raw --output ${raw} --scenes 1 ${mini})
 expect_message("not empty.*--force" "writing into a non-empty folder")
+run(0 ${PREPARE} synthetic-kitti-raw --output ${WORK}/raw_force --scenes 1 --width 32 --height 16 --frames 1 -q)
+run(0 ${PREPARE} synthetic-kitti-raw --output ${WORK}/raw_force --scenes 1 --width 48 --height 16 --frames 1 --force)
+expect_png_size(${WORK}/raw_force/2000_01_01/2000_01_01_drive_0001_sync/image_02/data/0000000000.png 48 16)
 
 # The calibration in KITTI's syntax (the first lines of a real calib_cam_to_cam.txt, then hand-picked
 # numbers for camera 2: fx = fy = 50, cx = 31.5, cy = 15.5 at 64 x 32).
