@@ -7,7 +7,7 @@
 //   RAW/DATE/DATE_drive_NNNN_sync/velodyne_points/data/%010d.bin  float32 x, y, z, reflectance
 //   RAW/DATE/DATE_drive_NNNN_sync/oxts/data/%010d.txt         30 numbers: lat lon alt roll pitch yaw
 //                                                             vn ve vf vl vu ... (vf: forward, vl:
-//                                                             leftward speed in m/s, fields 8 and 9)
+//                                                             leftward speed in m/s: the 9th and 10th numbers)
 //
 // Errors: a malformed file throws FormatError (io/npy.hpp) naming the file and, for text files, the
 // line; a missing file std::runtime_error naming it.
@@ -345,7 +345,7 @@ inline KittiOxts parse_kitti_oxts(const std::string& text, const std::string& na
   KittiOxts o;
   for (std::size_t i = 0; i < 30; ++i) o.fields[i] = v[i];
   if (!std::isfinite(o.vf()) || !std::isfinite(o.vl()))
-    throw FormatError("OXTS packet '" + name + "' line 1: vf or vl (fields 9 and 10) is not finite");
+    throw FormatError("OXTS packet '" + name + "' line 1: vf or vl (the 9th and 10th numbers) is not finite");
   return o;
 }
 

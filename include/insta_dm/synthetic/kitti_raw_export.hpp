@@ -13,7 +13,7 @@
 // pixel centres of a grid (every `velodyne_stride`-th pixel), at the rendered depth, carried into
 // the velodyne frame through the inverse of that calibration: io::velodyne_depth_map of a scan
 // gives back the rendered depth at those pixels (to float32 rounding of the stored points). The
-// OXTS packets hold vf, vl, vu (fields 8-10): the camera's displacement to the next frame (the last
+// OXTS packets hold vf, vl, vu (0-based fields 8-10): the camera's displacement to the next frame (the last
 // frame: from the previous one) in its own frame times 10 Hz, as KITTI's vehicle axes (forward = z,
 // left = -x, up = -y of the camera); the other fields are 0.
 #pragma once
