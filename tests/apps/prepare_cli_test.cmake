@@ -166,6 +166,37 @@ file(WRITE ${WORK}/eigen_bad.txt "2000_01_01/2000_01_01_drive_0002_sync 1 x\n")
 run(1 ${PREPARE} kitti-depth --raw ${raw} --files ${WORK}/eigen_bad.txt --output ${WORK}/gt3)
 expect_message("line 1: the side must be 'l' or 'r'" "a bad side")
 
+# On a tree whose calibration matches its scans (the exporter's): the points of a 4-pixel grid at the
+# rendered depth land exactly on the grid (values: tests/test_kitti_raw.cpp), nothing elsewhere.
+run(0 ${PREPARE} synthetic-kitti-raw --output ${WORK}/raw3 --scenes 1 --frames 1 --width 64 --height 32 --velodyne-stride 4 -q)
+file(WRITE ${WORK}/one.txt "2000_01_01/2000_01_01_drive_0001_sync 0 l\n")
+run(0 ${PREPARE} kitti-depth --raw ${WORK}/raw3 --files ${WORK}/one.txt --output ${WORK}/gt3d -q)
+file(READ ${WORK}/gt3d/000000.npy hex OFFSET 128 HEX)  # npy 1.0: a 128-byte header here, then 32 x 64 float32
+string(LENGTH "${hex}" n)
+if(NOT n EQUAL 16384)
+  message(FATAL_ERROR "000000.npy holds ${n} hex digits of data, expected 16384 (32 x 64 float32)")
+endif()
+set(on_grid 0)
+set(off_grid 0)
+foreach(i RANGE 0 2047)
+  math(EXPR at "${i} * 8")
+  string(SUBSTRING "${hex}" ${at} 8 word)
+  if(NOT word STREQUAL "00000000")
+    math(EXPR u "${i} % 64")
+    math(EXPR v "${i} / 64")
+    math(EXPR grid "(${u} % 4) + (${v} % 4)")
+    if(grid EQUAL 0)
+      math(EXPR on_grid "${on_grid} + 1")
+    else()
+      math(EXPR off_grid "${off_grid} + 1")
+    endif()
+  endif()
+endforeach()
+if(on_grid LESS 64 OR NOT off_grid EQUAL 0)
+  message(FATAL_ERROR "depth of the exported tree: ${on_grid} grid pixels set (of 128), ${off_grid} others (expected 0)")
+endif()
+message(STATUS "kitti-depth of the exported tree: ${on_grid} of 128 grid pixels set, none elsewhere")
+
 # ---------------------------------------------------------------------------------------------
 # A miniature Cityscapes tree: the synthetic frames (64 x 32) as two sequences, a camera file each.
 set(cs ${WORK}/cityscapes)
