@@ -9,6 +9,7 @@ insta_dm_tests = [
   'test_instance_synthesis',
   'test_inverse_warp',
   'test_inverse_warp_independent',
+  'test_kitti_raw',
   'test_kitti_vis',
   'test_losses',
   'test_npy',
@@ -21,6 +22,7 @@ insta_dm_tests = [
   'test_synthesis_scenes',
   'test_synthetic',
   'test_tensor',
+  'test_tracking',
 ]
 
 catch2_dep = dependency('catch2', version: '>= 2.0', include_type: 'system')
