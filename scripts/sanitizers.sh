@@ -4,7 +4,8 @@
 #
 #   asan  build-asan/: every Catch2 test and library example, built by clang with
 #         -fsanitize=address,undefined -fno-sanitize-recover=all -O1 (any report fails the test;
-#         LeakSanitizer on), then ctest.
+#         LeakSanitizer on), then ctest (test_objective without its three largest finite-difference
+#         cases, see INSTA_DM_ASAN_OBJECTIVE_SPEC).
 #   tsan  build-tsan/: the [parallel] test cases (1 and 2 threads, bitwise equal) of the OpenMP
 #         kernels (forward and inverse warp, SSIM, every loss term, instance synthesis), built by
 #         clang -fsanitize=thread with LLVM's libomp, run with 2 and 4 threads and libomp's Archer tool
@@ -36,10 +37,19 @@ insta_dm_asan_build() {
   insta_dm_san_configure build-asan "-fsanitize=address,undefined -fno-sanitize-recover=all" &&
     cmake --build build-asan -j "$INSTA_DM_JOBS"
 }
+# test_objective's three largest finite-difference cases take ~95% of its time under ASan (about
+# 9 minutes on a busy 2-core machine); the other cases run the same objective code (forward,
+# backward, three-frame scheme, §3.3 scaling) at a fraction of the cost. They run in the main suite.
+INSTA_DM_ASAN_OBJECTIVE_SPEC=("~*weighted total*" "~*through the Obj-PoseNet inputs*" "~*other configurations*")
 insta_dm_asan_test() {
-  ASAN_OPTIONS="detect_leaks=1:check_initialization_order=1:strict_init_order=1" \
-    UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1" \
-    ctest --test-dir build-asan --output-on-failure -j "$INSTA_DM_JOBS" -LE packaging
+  local rc=0
+  export ASAN_OPTIONS="detect_leaks=1:check_initialization_order=1:strict_init_order=1"
+  export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
+  ctest --test-dir build-asan --output-on-failure -j "$INSTA_DM_JOBS" -LE packaging -E '^test_objective$' || rc=1
+  echo "-- test_objective without its three largest finite-difference cases"
+  OMP_WAIT_POLICY=passive build-asan/tests/test_objective "${INSTA_DM_ASAN_OBJECTIVE_SPEC[@]}" || rc=1
+  unset ASAN_OPTIONS UBSAN_OPTIONS
+  return $rc
 }
 
 insta_dm_tsan_build() {
