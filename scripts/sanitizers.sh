@@ -33,9 +33,16 @@ insta_dm_san_configure() {  # insta_dm_san_configure DIR FLAGS
     -DINSTA_DM_BUILD_TESTS=ON -DINSTA_DM_TEST_CONSUMERS=OFF -DINSTA_DM_INSTALL=OFF
 }
 
+# Every Catch2 test and the library examples but example_gauss_newton_pose (100+ s under ASan; it
+# calls the reprojection and pose code the tests exercise).
+insta_dm_asan_targets() {
+  local f
+  for f in tests/test_*.cpp; do basename "$f" .cpp; done
+  echo example_inverse_warp example_instance_synthesis
+}
 insta_dm_asan_build() {
   insta_dm_san_configure build-asan "-fsanitize=address,undefined -fno-sanitize-recover=all" &&
-    cmake --build build-asan -j "$INSTA_DM_JOBS"
+    cmake --build build-asan -j "$INSTA_DM_JOBS" --target $(insta_dm_asan_targets)
 }
 # test_objective's three largest finite-difference cases take ~95% of its time under ASan (about
 # 9 minutes on a busy 2-core machine); the other cases run the same objective code (forward,
@@ -45,7 +52,8 @@ insta_dm_asan_test() {
   local rc=0
   export ASAN_OPTIONS="detect_leaks=1:check_initialization_order=1:strict_init_order=1"
   export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
-  ctest --test-dir build-asan --output-on-failure -j "$INSTA_DM_JOBS" -LE packaging -E '^test_objective$' || rc=1
+  ctest --test-dir build-asan --output-on-failure -j "$INSTA_DM_JOBS" -LE packaging \
+    -E '^(test_objective|example_gauss_newton_pose|meson_example_list_in_sync)$' || rc=1
   echo "-- test_objective without its three largest finite-difference cases"
   OMP_WAIT_POLICY=passive build-asan/tests/test_objective "${INSTA_DM_ASAN_OBJECTIVE_SPEC[@]}" || rc=1
   unset ASAN_OPTIONS UBSAN_OPTIONS
