@@ -2,6 +2,8 @@
 # without the .cpp, one quoted name per line (the CMake test "meson_test_list_in_sync" checks).
 insta_dm_tests = [
   'test_camera',
+  'test_eval_depth',
+  'test_eval_odometry',
   'test_flo',
   'test_forward_warp',
   'test_instance_batch',

@@ -226,6 +226,13 @@ class DepthEvaluator {
              const std::vector<TensorView<const T, 2>>& masks = {}) {
     const char* fn = "DepthEvaluator::add";
     detail::check_shape(fn, "gt", gt, {detail::kAny, detail::kAny});
+    detail::check_shape(fn, "pred", pred, {gt.size(0), gt.size(1)});
+    if (!masks.empty() && masks.size() != names_.size())
+      detail::fail(fn, "argument 'masks' must hold one mask per subset (" + std::to_string(names_.size()) + "), got " +
+                           std::to_string(masks.size()));
+    for (std::size_t k = 0; k < masks.size(); ++k)
+      detail::check_optional_shape(fn, ("masks[" + std::to_string(k) + "] ('" + names_[k] + "')").c_str(), masks[k],
+                                   {gt.size(0), gt.size(1)});
     std::vector<TensorView<const T, 3>> m3;
     for (const auto& m : masks) m3.push_back(m.defined() ? lift(m) : TensorView<const T, 3>());
     return add_impl(fn, lift(pred), lift(gt), m3, 1).front();
