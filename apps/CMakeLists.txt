@@ -13,6 +13,7 @@ if(INSTA_DM_BUILD_TOOLS)
     insta_dm_project_warnings(${name})
   endfunction()
   # Each tool's folder registers its own tests (tests/apps/) when INSTA_DM_BUILD_TESTS is on.
+  add_subdirectory(eval)
 endif()
 
 if(INSTA_DM_BUILD_TORCH_EXAMPLES)

@@ -81,6 +81,21 @@ TEST_CASE("eval odometry: KITTI pose files round-trip; errors name the file and 
   CHECK_THROWS_WITH(write_trajectory(p, nonfinite), Catch::Contains("index 2"));
 }
 
+TEST_CASE("eval odometry: pose vector files round-trip; errors name the file and the line", "[eval]") {
+  const std::vector<PoseVector> xi = relative_pose_vectors(curve(5));
+  const std::string p = scratch("vectors.txt");
+  write_pose_vectors(p, xi);
+  const std::vector<PoseVector> back = read_pose_vectors(p);
+  REQUIRE(back.size() == xi.size());
+  for (std::size_t i = 0; i < xi.size(); ++i) CHECK(back[i] == xi[i]);
+  write_file(p, "0 0 1 0 0 0\n\n0 0 1 0 0\n");
+  CHECK_THROWS_WITH(read_pose_vectors(p), Catch::Contains(p) && Catch::Contains("line 3") && Catch::Contains("expected 6"));
+  write_file(p, "0 0 1 0 0 nan\n");
+  CHECK_THROWS_WITH(read_pose_vectors(p), Catch::Contains("line 1") && Catch::Contains("non-finite"));
+  write_file(p, "# empty\n");
+  CHECK_THROWS_WITH(read_pose_vectors(p), Catch::Contains("no pose vector"));
+}
+
 TEST_CASE("eval odometry: relative pose vectors P_{i->i+1} and back", "[eval]") {
   // Camera 1 is 1 m ahead of camera 0 (camera-to-world t = (0, 0, 1)): a point 5 m ahead of
   // camera 0 is 4 m ahead of camera 1, so P_{0->1} = [0, 0, -1, 0, 0, 0].

@@ -112,6 +112,38 @@ inline void write_trajectory(const std::string& path, const Trajectory& T) {
   io::write_poses(path, M);
 }
 
+/// Reads relative pose vectors, one a line: the 6 numbers [tx, ty, tz, rx, ry, rz] of P_{i->i+1}
+/// (docs/conventions.md, "Poses"); blank lines and '#' comments are skipped. io::FormatError naming
+/// the file and the line for a wrong count, a non-number or a non-finite value.
+inline std::vector<PoseVector> read_pose_vectors(const std::string& path) {
+  std::ifstream f = io::detail::open_text(path, "read_pose_vectors");
+  std::vector<PoseVector> out;
+  std::vector<double> v;
+  std::string line;
+  for (int lineno = 1; std::getline(f, line); ++lineno) {
+    const std::string where = "line " + std::to_string(lineno);
+    if (!io::detail::parse_numbers(io::detail::strip_comment(line), v)) io::detail::text_format_error(path, where + " holds a non-number");
+    if (v.empty()) continue;
+    if (v.size() != 6)
+      io::detail::text_format_error(path, where + " holds " + std::to_string(v.size()) +
+                                              " numbers, expected 6 (a pose vector tx ty tz rx ry rz)");
+    PoseVector xi;
+    for (int k = 0; k < 6; ++k) xi(k) = v[static_cast<std::size_t>(k)];
+    if (!xi.allFinite()) io::detail::text_format_error(path, where + " holds a non-finite value");
+    out.push_back(xi);
+  }
+  if (out.empty()) io::detail::text_format_error(path, "holds no pose vector (expected lines of 6 numbers)");
+  return out;
+}
+
+/// Writes pose vectors, one a line (full double precision).
+inline void write_pose_vectors(const std::string& path, const std::vector<PoseVector>& xi) {
+  std::string s;
+  for (const PoseVector& x : xi)
+    for (int k = 0; k < 6; ++k) s += io::detail::format_double(x(k)) + (k == 5 ? "\n" : " ");
+  io::detail::write_text(path, s, "write_pose_vectors");
+}
+
 // ------------------------------------------------------------------------------------------------
 // Relative poses
 
