@@ -676,4 +676,23 @@ std::vector<EvalFrame> Dataset::eval_frames() const {
   return out;
 }
 
+std::vector<EvalSequence> Dataset::eval_sequences() const {
+  std::vector<EvalSequence> out;
+  for (const io::KittiVisScene& sc : val_scenes_) {
+    if (sc.camera_poses.empty() || sc.num_frames() < 3) continue;
+    EvalSequence e;
+    e.name = sc.name;
+    e.camera_to_world = sc.camera_poses;
+    for (Index t = 0; t < sc.num_frames(); ++t) {
+      try {
+        e.images.push_back(resize_bilinear(io::read_image(sc.images[static_cast<std::size_t>(t)]), config_.height, config_.width));
+      } catch (const std::exception& ex) {
+        throw std::invalid_argument("evaluation sequence " + sc.name + ", frame " + std::to_string(t) + ": " + ex.what());
+      }
+    }
+    out.push_back(std::move(e));
+  }
+  return out;
+}
+
 }  // namespace insta_dm::train

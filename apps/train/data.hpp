@@ -126,6 +126,14 @@ struct EvalFrame {
   std::string name;
 };
 
+/// A held-out scene with camera poses, every frame at the network size: the Ego-PoseNet's odometry
+/// (metrics.hpp, OdometryMetrics).
+struct EvalSequence {
+  std::string name;
+  std::vector<Tensor<float, 3>> images;          ///< (3, H, W) in [0, 1], frames 0 .. F-1
+  std::vector<io::Matrix34d> camera_to_world;    ///< poses/SCENE.txt, one per frame
+};
+
 /// The folder of the built-in synthetic dataset for `config` (under config.cache or the default cache).
 std::string synthetic_dataset_path(const DataConfig& config);
 /// Generates it unless it is complete (written to a temporary folder, then renamed). Returns the path.
@@ -152,6 +160,8 @@ class Dataset {
   /// Held-out frames of the val split that have ground-truth depth (evenly spaced, at most
   /// config.eval_frames); empty if there are none.
   std::vector<EvalFrame> eval_frames() const;
+  /// The held-out scenes that have poses/SCENE.txt and 3 or more frames, all frames (empty if none).
+  std::vector<EvalSequence> eval_sequences() const;
 
  private:
   struct Frame;

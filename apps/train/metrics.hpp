@@ -9,14 +9,22 @@
 // data says how each object moves (the synthetic scenes' objects.txt), the object pixels split by
 // motion: parked, moving, and moving with the camera (the paper's "infinite depth" case: such
 // objects look static in the image). An image without pixels of a subset does not count for it.
+//
+// The Ego-PoseNet's odometry (paper §4.5, the ATE table) on the held-out scenes that have camera
+// poses (the synthetic scenes' exact ones, or a KITTI-VIS folder's poses/): the network's P_{i->i+1}
+// of every consecutive pair of frames, without instance masks, chained into a trajectory
+// (insta_dm/eval/odometry.hpp), scored by SfMLearner's snippet ATE of 3 frames (the paper's) and
+// 5 frames, and by the full-trajectory ATE after a Sim(3) alignment (evo_ape -as), in metres.
 #pragma once
 
 #include <cstdint>
+#include <cstdio>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 #include <insta_dm/eval/depth.hpp>
+#include <insta_dm/eval/odometry.hpp>
 
 namespace insta_dm::train {
 
@@ -34,12 +42,94 @@ inline ObjectMotion object_motion_from_name(const std::string& name) {
   return ObjectMotion::unknown;
 }
 
+/// The Ego-PoseNet's odometry on the held-out scenes with camera poses (see the file comment).
+struct OdometryMetrics {
+  bool evaluated = false;       ///< false: no held-out scene has camera poses (and 3 or more frames)
+  std::int64_t sequences = 0, frames = 0;
+  double snippet3_mean = 0, snippet3_std = 0;  ///< snippet ATE, 3 frames (m)
+  double snippet5_mean = 0, snippet5_std = 0;  ///< snippet ATE, 5 frames (m); 0 snippets: 0
+  std::int64_t snippets3 = 0, snippets5 = 0;
+  double ate_rmse = 0;          ///< full-trajectory ATE RMSE after Sim(3) alignment, mean over the sequences (m)
+  double ate_scale = 0;         ///< the alignment's scale (metres per network unit), mean over the sequences
+  std::int64_t ate_sequences = 0;  ///< sequences aligned (a straight, collinear path cannot be)
+};
+
 struct EvalResult {
   DepthMetrics all, background, object;
   /// The object pixels by ObjectMotion (images = 0 where the data does not say how objects move).
   DepthMetrics parked, moving, with_camera;
   std::int64_t images = 0;
+  OdometryMetrics odometry;  ///< filled by the Ego-PoseNet's evaluation, where the data has poses
 };
+
+/// OdometryMetrics of predicted relative poses pred[q] (P_{i->i+1}, N_q - 1 of them) against the
+/// ground-truth trajectories gt[q] (N_q camera-to-world poses). std::invalid_argument on a count mismatch.
+inline OdometryMetrics odometry_metrics(const std::vector<eval::Trajectory>& gt,
+                                        const std::vector<std::vector<eval::PoseVector>>& pred) {
+  if (gt.size() != pred.size())
+    throw std::invalid_argument("odometry_metrics: arguments 'gt' and 'pred' must hold as many sequences, got " +
+                                std::to_string(gt.size()) + " and " + std::to_string(pred.size()));
+  OdometryMetrics m;
+  std::vector<eval::Trajectory> g, p;
+  for (std::size_t q = 0; q < gt.size(); ++q) {
+    if (gt[q].size() < 3) continue;
+    if (pred[q].size() + 1 != gt[q].size())
+      throw std::invalid_argument("odometry_metrics: sequence " + std::to_string(q) + " has " + std::to_string(gt[q].size()) +
+                                  " poses but " + std::to_string(pred[q].size()) + " relative poses (expected one fewer)");
+    g.push_back(gt[q]);
+    p.push_back(eval::trajectory_from_relative(pred[q], gt[q].front()));
+    m.frames += static_cast<std::int64_t>(gt[q].size());
+    try {
+      const eval::AteResult a = eval::absolute_trajectory_error(g.back(), p.back(), {eval::Alignment::sim3});
+      m.ate_rmse += a.stats.rmse;
+      m.ate_scale += a.alignment.s;
+      m.ate_sequences += 1;
+    } catch (const std::invalid_argument&) {  // collinear ground truth or prediction: no Sim(3) ATE
+    }
+  }
+  m.sequences = static_cast<std::int64_t>(g.size());
+  if (g.empty()) return m;
+  m.evaluated = true;
+  if (m.ate_sequences > 0) {
+    m.ate_rmse /= static_cast<double>(m.ate_sequences);
+    m.ate_scale /= static_cast<double>(m.ate_sequences);
+  }
+  eval::SnippetAteOptions o;
+  o.length = 3;
+  const eval::SnippetAteResult s3 = eval::snippet_ate(g, p, o);
+  m.snippet3_mean = s3.mean, m.snippet3_std = s3.std, m.snippets3 = s3.snippets;
+  o.length = 5;
+  try {
+    const eval::SnippetAteResult s5 = eval::snippet_ate(g, p, o);
+    m.snippet5_mean = s5.mean, m.snippet5_std = s5.std, m.snippets5 = s5.snippets;
+  } catch (const std::invalid_argument&) {  // every sequence shorter than 5 frames
+  }
+  return m;
+}
+
+inline std::string format_odometry(const OdometryMetrics& m) {
+  if (!m.evaluated) return "";
+  char buf[400];
+  std::snprintf(buf, sizeof buf,
+                "Ego-PoseNet, %lld held-out sequences (%lld frames): snippet ATE 3 frames %.4f +- %.4f m (%lld), "
+                "5 frames %.4f +- %.4f m (%lld); Sim(3) ATE %.4f m (scale %.4g, %lld sequences)\n",
+                static_cast<long long>(m.sequences), static_cast<long long>(m.frames), m.snippet3_mean, m.snippet3_std,
+                static_cast<long long>(m.snippets3), m.snippet5_mean, m.snippet5_std, static_cast<long long>(m.snippets5),
+                m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences));
+  return buf;
+}
+
+inline std::string odometry_json(const OdometryMetrics& m) {
+  char buf[500];
+  std::snprintf(buf, sizeof buf,
+                "{\"evaluated\": %s, \"sequences\": %lld, \"frames\": %lld, \"snippet_ate_3\": {\"mean\": %.6g, \"std\": %.6g, "
+                "\"snippets\": %lld}, \"snippet_ate_5\": {\"mean\": %.6g, \"std\": %.6g, \"snippets\": %lld}, "
+                "\"ate_sim3\": {\"rmse\": %.6g, \"scale\": %.6g, \"sequences\": %lld}}",
+                m.evaluated ? "true" : "false", static_cast<long long>(m.sequences), static_cast<long long>(m.frames),
+                m.snippet3_mean, m.snippet3_std, static_cast<long long>(m.snippets3), m.snippet5_mean, m.snippet5_std,
+                static_cast<long long>(m.snippets5), m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences));
+  return buf;
+}
 
 /// The library's options for the application's frames (see the file comment).
 inline eval::DepthEvalOptions depth_eval_options(double min_depth = 1e-3, double max_depth = 80.0) {
@@ -86,7 +176,7 @@ class DepthEvaluator {
   EvalResult result() const {
     const eval::DepthEvalResult r = ev_.result();
     return {r.all, r.subsets[0].second, r.subsets[1].second, r.subsets[2].second, r.subsets[3].second,
-            r.subsets[4].second, r.images};
+            r.subsets[4].second, r.images, OdometryMetrics()};
   }
 
  private:
@@ -104,7 +194,7 @@ inline std::string format_metrics_table(const EvalResult& r) {
   if (r.parked.images > 0) rows.emplace_back(" parked", r.parked);
   if (r.moving.images > 0) rows.emplace_back(" moving", r.moving);
   if (r.with_camera.images > 0) rows.emplace_back(" w/ camera", r.with_camera);
-  return eval::format_depth_table(rows);
+  return eval::format_depth_table(rows) + format_odometry(r.odometry);
 }
 
 inline std::string metrics_json(const DepthMetrics& m) { return eval::depth_metrics_json(m); }
@@ -113,7 +203,7 @@ inline std::string eval_json(const EvalResult& r) {
   return "{\"all\": " + metrics_json(r.all) + ", \"background\": " + metrics_json(r.background) +
          ", \"object\": " + metrics_json(r.object) + ", \"parked\": " + metrics_json(r.parked) +
          ", \"moving\": " + metrics_json(r.moving) + ", \"with_camera\": " + metrics_json(r.with_camera) +
-         ", \"images\": " + std::to_string(r.images) + "}";
+         ", \"images\": " + std::to_string(r.images) + ", \"odometry\": " + odometry_json(r.odometry) + "}";
 }
 
 }  // namespace insta_dm::train

@@ -4,6 +4,8 @@
 
 #include <catch2/catch.hpp>
 
+#include <insta_dm/synthetic/scene.hpp>
+
 #include "metrics.hpp"
 
 using namespace insta_dm::train;
@@ -136,4 +138,43 @@ TEST_CASE("metrics JSON and table name every subset", "[metrics]") {
   ev.add(p.data(), gt.data(), m.data(), 2, labels.data());
   CHECK(format_metrics_table(ev.result()).find("w/ camera") != std::string::npos);
   CHECK(format_metrics_table(ev.result()).find("parked") == std::string::npos);
+}
+
+TEST_CASE("odometry metrics: exact relative poses score 0; a scale error is aligned away", "[metrics]") {
+  insta_dm::synthetic::SceneConfig sc;
+  sc.num_frames = 12;
+  sc.num_objects = 0;
+  std::vector<insta_dm::eval::Trajectory> gt;
+  std::vector<std::vector<insta_dm::eval::PoseVector>> rel;
+  for (std::uint64_t seed : {1, 2}) {
+    sc.seed = seed;
+    gt.push_back(insta_dm::synthetic::make_scene(sc).camera_to_world);
+    rel.push_back(insta_dm::eval::relative_pose_vectors(gt.back()));
+    for (auto& xi : rel.back()) xi.head<3>() *= 0.01;  // network units: 0.01 per metre
+  }
+  const OdometryMetrics m = odometry_metrics(gt, rel);
+  CHECK(m.evaluated);
+  CHECK(m.sequences == 2);
+  CHECK(m.frames == 24);
+  CHECK(m.snippets3 == 2 * 10);
+  CHECK(m.snippets5 == 2 * 8);
+  CHECK(m.snippet3_mean < 1e-9);
+  CHECK(m.snippet5_mean < 1e-9);
+  CHECK(m.ate_sequences == 2);
+  CHECK(m.ate_rmse < 1e-6);
+  CHECK(m.ate_scale == Approx(100.0));
+  // A prediction that does not move scores the ground truth's own motion.
+  for (auto& r : rel)
+    for (auto& xi : r) xi.setZero();
+  const OdometryMetrics still = odometry_metrics(gt, rel);
+  CHECK(still.snippet3_mean > 0.1);
+  CHECK(still.ate_sequences == 0);  // a single point cannot be aligned
+  EvalResult e;
+  e.odometry = m;
+  CHECK(format_metrics_table(e).find("snippet ATE 3 frames") != std::string::npos);
+  CHECK(eval_json(e).find("\"odometry\": {\"evaluated\": true") != std::string::npos);
+  CHECK(format_metrics_table(EvalResult()).find("ATE") == std::string::npos);  // no poses: no line
+  rel[0].pop_back();
+  CHECK_THROWS_WITH(odometry_metrics(gt, rel), Catch::Contains("sequence 0 has 12 poses but 10 relative poses"));
+  CHECK_THROWS_WITH(odometry_metrics(gt, {}), Catch::Contains("as many sequences"));
 }
