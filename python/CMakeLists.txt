@@ -32,6 +32,7 @@ set(INSTA_DM_EXTENSION_SOURCES
   src/synthesis.cpp  # masks, instance-wise reconstruction, InstanceBatch
   src/warp.cpp       # inverse and forward warp
   src/losses.cpp     # SSIM and the loss terms
+  src/eval.cpp       # the submodule evaluation: depth metrics, odometry
   src/geometry.cpp   # poses, rotations, intrinsics
   src/options.cpp    # Options, options(), threads
   src/common.cpp     # messages, numpy arguments -> arrays of the call's dtype

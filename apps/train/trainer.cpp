@@ -22,6 +22,7 @@
 
 #include <torch/torch.h>
 
+#include <insta_dm/eval/odometry.hpp>
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/npy.hpp>
 #include <insta_dm/parallel.hpp>
@@ -558,6 +559,42 @@ EvalResult evaluate_model(Model& model, const std::vector<EvalFrame>& frames, Ev
   return ev.result();
 }
 
+/// The Ego-PoseNet's odometry on the held-out sequences (metrics.hpp, OdometryMetrics): P_{i->i+1} =
+/// Ego-PoseNet(I_i, I_{i+1}) of every consecutive pair, the frames normalised, without masks.
+OdometryMetrics evaluate_odometry(Model& model, const std::vector<EvalSequence>& sequences) {
+  if (sequences.empty()) return {};
+  torch::NoGradGuard ng;
+  const bool was_training = model->is_training();
+  model->eval();
+  std::vector<eval::Trajectory> gt;
+  std::vector<std::vector<eval::PoseVector>> rel;
+  const int64_t chunk = 16;
+  for (const EvalSequence& s : sequences) {
+    std::vector<Tensor> frames;
+    for (const auto& im : s.images)
+      frames.push_back(normalize_image(torch::from_blob(const_cast<float*>(im.data()), {1, 3, im.shape()[1], im.shape()[2]})));
+    const Tensor all = torch::cat(frames);
+    const int64_t F = all.size(0);
+    std::vector<eval::PoseVector> xi;
+    for (int64_t i = 0; i + 1 < F; i += chunk) {
+      const int64_t n = std::min(chunk, F - 1 - i);
+      const Tensor p = model->ego->forward(all.narrow(0, i, n), all.narrow(0, i + 1, n)).to(torch::kDouble).contiguous();
+      const auto a = p.accessor<double, 2>();
+      for (int64_t j = 0; j < n; ++j) {
+        eval::PoseVector v;
+        for (int k = 0; k < 6; ++k) v(k) = a[j][k];
+        xi.push_back(v);
+      }
+    }
+    eval::Trajectory T;
+    for (const io::Matrix34d& M : s.camera_to_world) T.push_back(eval::Pose::from_matrix(M));
+    gt.push_back(std::move(T));
+    rel.push_back(std::move(xi));
+  }
+  if (was_training) model->train();
+  return odometry_metrics(gt, rel);
+}
+
 void write_text_file(const std::string& path, const std::string& text) {
   std::ofstream f(path, std::ios::trunc);
   if (!f) throw std::runtime_error("cannot write '" + path + "'");
@@ -768,6 +805,7 @@ TrainResult train_model(const TrainConfig& config) {
         if (dc.verbose) std::fprintf(stderr, "== no held-out frames with ground-truth depth: no evaluation\n");
       } else {
         result.eval = evaluate_model(model, frames, &result.eval_constant);
+        result.eval.odometry = evaluate_odometry(model, data.eval_sequences());
         result.evaluated = true;
         write_text_file(join_path(config.out, "eval.json"), eval_json(result.eval) + "\n");
         const std::string table = format_metrics_table(result.eval);
@@ -835,7 +873,8 @@ EvalResult evaluate(const EvalConfig& config) {
   const auto frames = data.eval_frames();
   if (frames.empty())
     throw std::invalid_argument("'" + data.root() + "' has no held-out (val.txt) frames with ground-truth depth/*.npy");
-  const EvalResult r = evaluate_model(lm.model, frames);
+  EvalResult r = evaluate_model(lm.model, frames);
+  r.odometry = evaluate_odometry(lm.model, data.eval_sequences());
   if (!config.json.empty()) write_text_file(config.json, eval_json(r) + "\n");
   return r;
 }
@@ -879,8 +918,8 @@ std::string format_ablation_table(const std::vector<AblationRow>& rows) {
                                      {0.146, 0.131, 0.362}, {0.143, 0.133, 0.285}, {0.124, 0.119, 0.178}};
   std::ostringstream os;
   char buf[256];
-  std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %-22s | %-7s | %-22s | %8s %7s\n", "config", "inst", "geo",
-                "objects", "AbsRel all / bg / obj", "w/ cam", "paper (KITTI)", "loss", "time");
+  std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %-22s | %-7s | %-15s | %-22s | %8s %7s\n", "config", "inst",
+                "geo", "objects", "AbsRel all / bg / obj", "w/ cam", "ATE 3f / Sim(3)", "paper (KITTI)", "loss", "time");
   os << buf;
   // AbsRel of the objects that move with the camera (synthetic data only; "-" elsewhere).
   const auto with_camera = [](const EvalResult& e) {
@@ -888,14 +927,20 @@ std::string format_ablation_table(const std::vector<AblationRow>& rows) {
     if (e.with_camera.images > 0) std::snprintf(c, sizeof c, "%6.4f", e.with_camera.abs_rel);
     return std::string(c);
   };
+  // The Ego-PoseNet's snippet ATE (3 frames) and full-trajectory Sim(3) ATE, in metres ("-" without poses).
+  const auto ate = [](const EvalResult& e) {
+    char c[32] = "-";
+    if (e.odometry.evaluated) std::snprintf(c, sizeof c, "%6.4f %6.3f", e.odometry.snippet3_mean, e.odometry.ate_rmse);
+    return std::string(c);
+  };
   for (const auto& r : rows) {
     const VariantFlags f = flags_of(r.variant);
     const int i = static_cast<int>(r.variant);
     std::snprintf(buf, sizeof buf,
-                  "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s | %6.3f %6.3f %6.3f   | %8.4f %6.0fs\n",
+                  "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s | %-15s | %6.3f %6.3f %6.3f   | %8.4f %6.0fs\n",
                   name_of(r.variant), f.instances ? "yes" : "-", f.geometric ? "yes" : "-",
                   f.instances ? (f.forward_objects ? "forward" : "inverse") : "-", r.eval.all.abs_rel,
-                  r.eval.background.abs_rel, r.eval.object.abs_rel, with_camera(r.eval).c_str(), paper[i][0],
+                  r.eval.background.abs_rel, r.eval.object.abs_rel, with_camera(r.eval).c_str(), ate(r.eval).c_str(), paper[i][0],
                   paper[i][1], paper[i][2], r.final_loss, r.seconds);
     os << buf;
   }
@@ -903,8 +948,8 @@ std::string format_ablation_table(const std::vector<AblationRow>& rows) {
     // The same held-out frames scored for a constant depth: what a network that learnt no
     // structure gets (median scaling makes every constant equivalent).
     const EvalResult& k = rows.front().eval_constant;
-    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s |\n", "(constant)", "", "", "",
-                  k.all.abs_rel, k.background.abs_rel, k.object.abs_rel, with_camera(k).c_str());
+    std::snprintf(buf, sizeof buf, "%-12s %-5s %-5s %-8s | %6.4f %6.4f %6.4f   | %-7s | %-15s |\n", "(constant)", "", "",
+                  "", k.all.abs_rel, k.background.abs_rel, k.object.abs_rel, with_camera(k).c_str(), "-");
     os << buf;
   }
   return os.str();

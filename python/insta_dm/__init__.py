@@ -67,6 +67,7 @@ from ._insta_dm import (  # noqa: F401
     translation_prior_loss_backward,
     upsample_intrinsics,
 )
+from ._insta_dm import evaluation  # noqa: F401  (depth metrics, ATE, RPE: python/src/eval.cpp)
 
 __all__ = [name for name in dir() if not name.startswith("_")] + ["__version__"]
 

@@ -65,6 +65,7 @@ void bind_synthesis(py::module_& m);  // synthesis.cpp: masks, instance-wise rec
 void bind_objective(py::module_& m);  // objective.cpp: InstanceWiseSynthesis, Objective
 void bind_training_objective(py::module_& m);  // training_objective.cpp: TrainingObjective
 void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 21-25)
+void bind_eval(py::module_& m);       // eval.cpp: the submodule evaluation (depth metrics, odometry)
 
 // ---------------------------------------------------------------------------------------------
 // Messages

@@ -27,4 +27,5 @@ PYBIND11_MODULE(_insta_dm, m) {
   bind_objective(m);
   bind_training_objective(m);
   bind_losses(m);
+  bind_eval(m);
 }
