@@ -138,7 +138,25 @@ int main(int argc, char** argv) {
           std::to_string(P.size() - 1) + " relative vectors)") + ", the ground truth '" + gt_path + "' " +
           std::to_string(G.size()));
     const Alignment a = parse_alignment(alignment);
-    const AteResult ate = absolute_trajectory_error(G, P, {a});
+    // A metric whose alignment is degenerate (collinear centres: the rotation about the line is
+    // undetermined) is reported as such; the others are still computed.
+    const auto attempt = [](auto&& f, std::string& why) {
+      try {
+        f();
+        return true;
+      } catch (const std::invalid_argument& e) {
+        why = e.what();
+        return false;
+      }
+    };
+    const auto json_str = [](const std::string& t) {
+      std::string o = "\"";
+      for (char c : t) o += (c == '"' || c == '\\') ? std::string("\\") + c : std::string(1, c);
+      return o + "\"";
+    };
+    AteResult ate;
+    std::string ate_why, rpe_why, seg_why;
+    const bool have_ate = attempt([&] { ate = absolute_trajectory_error(G, P, {a}); }, ate_why);
     std::vector<SnippetAteResult> snip;
     for (int n : parse_ints(snippets, "--snippets")) {
       SnippetAteOptions o;
@@ -150,12 +168,14 @@ int main(int argc, char** argv) {
     RpeOptions ro;
     ro.delta = delta;
     ro.alignment = a;
-    const RpeResult rpe = relative_pose_error(G, P, ro);
+    RpeResult rpe;
+    const bool have_rpe = attempt([&] { rpe = relative_pose_error(G, P, ro); }, rpe_why);
     SegmentErrorOptions so;
     so.lengths = parse_doubles(lengths, "--segments");
     so.step = step;
     so.alignment = a;
-    const SegmentErrorResult seg = segment_errors(G, P, so);
+    SegmentErrorResult seg;
+    const bool have_seg = attempt([&] { seg = segment_errors(G, P, so); }, seg_why);
 
     std::printf("%zu poses; ground truth %s, prediction %s\n", G.size(), gt_path.c_str(),
                 (pred_path.empty() ? rel_path + " (relative)" : pred_path).c_str());
@@ -165,17 +185,27 @@ int main(int argc, char** argv) {
                   s.max);
     };
     char name[120];
-    std::snprintf(name, sizeof name, "ATE (m, %s, scale %.4g)", alignment.c_str(), ate.alignment.s);
-    row(name, ate.stats);
-    std::snprintf(name, sizeof name, "RPE trans (m, delta %d)", delta);
-    row(name, rpe.translation);
-    std::snprintf(name, sizeof name, "RPE rot (deg, delta %d)", delta);
-    row(name, rpe.rotation_deg);
+    if (have_ate) {
+      std::snprintf(name, sizeof name, "ATE (m, %s, scale %.4g)", alignment.c_str(), ate.alignment.s);
+      row(name, ate.stats);
+    } else {
+      std::printf("ATE (m, %s): not computed: %s\n", alignment.c_str(), ate_why.c_str());
+    }
+    if (have_rpe) {
+      std::snprintf(name, sizeof name, "RPE trans (m, delta %d)", delta);
+      row(name, rpe.translation);
+      std::snprintf(name, sizeof name, "RPE rot (deg, delta %d)", delta);
+      row(name, rpe.rotation_deg);
+    } else {
+      std::printf("RPE (delta %d): not computed: %s\n", delta, rpe_why.c_str());
+    }
     for (const SnippetAteResult& s : snip)
       std::printf("snippet ATE (%d frames, %s%s): %.4f +- %.4f over %lld snippets\n", s.options.length,
                   s.options.scale ? "first frame aligned, least-squares scale" : "first frame aligned, no scale",
                   s.options.norm == SnippetErrorNorm::rmse ? ", rmse" : "", s.mean, s.std, static_cast<long long>(s.snippets));
-    if (seg.segments > 0)
+    if (!have_seg)
+      std::printf("KITTI segments: not computed: %s\n", seg_why.c_str());
+    else if (seg.segments > 0)
       std::printf("KITTI segments (%s m, step %d, %s scale %.4g): t_err %.3f %%, r_err %.4f deg/100 m over %lld segments\n",
                   lengths.c_str(), step, alignment.c_str(), seg.scale, seg.t_err_percent, seg.r_err_deg_per_100m,
                   static_cast<long long>(seg.segments));
@@ -185,12 +215,16 @@ int main(int argc, char** argv) {
     if (!json.empty()) {
       std::ofstream f(json);
       if (!f) throw std::runtime_error("cannot write '" + json + "'");
-      f << "{\"poses\": " << G.size() << ", \"ate\": " << ate_json(ate) << ", \"snippet_ate\": [";
+      f << "{\"poses\": " << G.size() << ", \"ate\": " << (have_ate ? ate_json(ate) : "{\"error\": " + json_str(ate_why) + "}")
+        << ", \"snippet_ate\": [";
       for (std::size_t i = 0; i < snip.size(); ++i) f << (i ? ", " : "") << snippet_ate_json(snip[i]);
-      f << "], \"rpe\": " << rpe_json(rpe) << ", \"segments\": " << segment_errors_json(seg) << "}\n";
+      f << "], \"rpe\": " << (have_rpe ? rpe_json(rpe) : "{\"error\": " + json_str(rpe_why) + "}")
+        << ", \"segments\": " << (have_seg ? segment_errors_json(seg) : "{\"error\": " + json_str(seg_why) + "}") << "}\n";
     }
     if (!plot.empty()) {
-      const Tensor<float, 3> img = plot_top_view({{G, {0.0f, 0.0f, 0.0f}}, {ate.aligned, {0.85f, 0.1f, 0.1f}}}, plot_size);
+      // Without an alignment the prediction is drawn as it is.
+      const Tensor<float, 3> img =
+          plot_top_view({{G, {0.0f, 0.0f, 0.0f}}, {have_ate ? ate.aligned : P, {0.85f, 0.1f, 0.1f}}}, plot_size);
       io::write_image(plot, img);
     }
     return 0;

@@ -90,6 +90,15 @@ expect_out("ATE \\(m, sim3, scale 2\\) +0\\.0000 " "the same result from relativ
 run(0 ${ODOMETRY} --gt ${D}/gt_poses.txt --pred ${D}/pred_poses.txt --alignment none)
 expect_out("ATE \\(m, none, scale 1\\) +3\\.6199 " "the unaligned ATE")
 
+# A straight prediction cannot be aligned in Sim(3) (the rotation about its line is undetermined):
+# said so, and the snippet ATE is still computed.
+string(REPEAT "0 0 -0.5 0 0 0\n" 11 straight)
+file(WRITE ${WORK}/straight.txt "${straight}")
+run(0 ${ODOMETRY} --gt ${D}/gt_poses.txt --pred-relative ${WORK}/straight.txt --json ${WORK}/straight.json)
+expect_out("ATE \\(m, sim3\\): not computed: umeyama: the points are collinear" "the degenerate alignment")
+expect_out("snippet ATE \\(3 frames[^\n]*over 10 snippets" "the snippet ATE of a straight prediction")
+expect_in_file(${WORK}/straight.json "\"ate\": {\"error\": \"umeyama: " "the JSON's error")
+
 file(WRITE ${WORK}/short.txt "1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1 1\n1 0 0 0 0 1 0 0 0 0 1 2\n")
 run(2 ${ODOMETRY} --gt ${D}/gt_poses.txt --pred ${WORK}/short.txt)
 expect_err("3 poses.*12" "prediction and ground truth of different lengths")
