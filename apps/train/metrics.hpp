@@ -14,7 +14,9 @@
 // poses (the synthetic scenes' exact ones, or a KITTI-VIS folder's poses/): the network's P_{i->i+1}
 // of every consecutive pair of frames, without instance masks, chained into a trajectory
 // (insta_dm/eval/odometry.hpp), scored by SfMLearner's snippet ATE of 3 frames (the paper's) and
-// 5 frames, and by the full-trajectory ATE after a Sim(3) alignment (evo_ape -as), in metres.
+// 5 frames, and by the full-trajectory ATE after a Sim(3) alignment (evo_ape -as), in metres; beside
+// them the snippet ATE of a constant forward motion, the floor to beat (on nearly straight paths of
+// constant speed it is small: the per-snippet scale absorbs the speed).
 #pragma once
 
 #include <cstdint>
@@ -52,6 +54,9 @@ struct OdometryMetrics {
   double ate_rmse = 0;          ///< full-trajectory ATE RMSE after Sim(3) alignment, mean over the sequences (m)
   double ate_scale = 0;         ///< the alignment's scale (metres per network unit), mean over the sequences
   std::int64_t ate_sequences = 0;  ///< sequences aligned (a straight, collinear path cannot be)
+  /// The snippet ATE of a constant forward motion (P_{i->i+1} = [0, 0, -1, 0, 0, 0]) on the same
+  /// sequences: what a network that learnt only "forward" gets (the per-snippet scale absorbs the speed).
+  double forward_snippet3_mean = 0, forward_snippet5_mean = 0;
 };
 
 struct EvalResult {
@@ -70,7 +75,7 @@ inline OdometryMetrics odometry_metrics(const std::vector<eval::Trajectory>& gt,
     throw std::invalid_argument("odometry_metrics: arguments 'gt' and 'pred' must hold as many sequences, got " +
                                 std::to_string(gt.size()) + " and " + std::to_string(pred.size()));
   OdometryMetrics m;
-  std::vector<eval::Trajectory> g, p;
+  std::vector<eval::Trajectory> g, p, f;
   for (std::size_t q = 0; q < gt.size(); ++q) {
     if (gt[q].size() < 3) continue;
     if (pred[q].size() + 1 != gt[q].size())
@@ -78,6 +83,9 @@ inline OdometryMetrics odometry_metrics(const std::vector<eval::Trajectory>& gt,
                                   " poses but " + std::to_string(pred[q].size()) + " relative poses (expected one fewer)");
     g.push_back(gt[q]);
     p.push_back(eval::trajectory_from_relative(pred[q], gt[q].front()));
+    eval::PoseVector forward;
+    forward << 0, 0, -1, 0, 0, 0;
+    f.push_back(eval::trajectory_from_relative(std::vector<eval::PoseVector>(pred[q].size(), forward)));
     m.frames += static_cast<std::int64_t>(gt[q].size());
     try {
       const eval::AteResult a = eval::absolute_trajectory_error(g.back(), p.back(), {eval::Alignment::sim3});
@@ -98,10 +106,12 @@ inline OdometryMetrics odometry_metrics(const std::vector<eval::Trajectory>& gt,
   o.length = 3;
   const eval::SnippetAteResult s3 = eval::snippet_ate(g, p, o);
   m.snippet3_mean = s3.mean, m.snippet3_std = s3.std, m.snippets3 = s3.snippets;
+  m.forward_snippet3_mean = eval::snippet_ate(g, f, o).mean;
   o.length = 5;
   try {
     const eval::SnippetAteResult s5 = eval::snippet_ate(g, p, o);
     m.snippet5_mean = s5.mean, m.snippet5_std = s5.std, m.snippets5 = s5.snippets;
+    m.forward_snippet5_mean = eval::snippet_ate(g, f, o).mean;
   } catch (const std::invalid_argument&) {  // every sequence shorter than 5 frames
   }
   return m;
@@ -109,13 +119,15 @@ inline OdometryMetrics odometry_metrics(const std::vector<eval::Trajectory>& gt,
 
 inline std::string format_odometry(const OdometryMetrics& m) {
   if (!m.evaluated) return "";
-  char buf[400];
+  char buf[600];
   std::snprintf(buf, sizeof buf,
                 "Ego-PoseNet, %lld held-out sequences (%lld frames): snippet ATE 3 frames %.4f +- %.4f m (%lld), "
-                "5 frames %.4f +- %.4f m (%lld); Sim(3) ATE %.4f m (scale %.4g, %lld sequences)\n",
+                "5 frames %.4f +- %.4f m (%lld); Sim(3) ATE %.4f m (scale %.4g, %lld sequences)\n"
+                "   (a constant forward motion scores snippet ATE %.4f m (3 frames), %.4f m (5 frames))\n",
                 static_cast<long long>(m.sequences), static_cast<long long>(m.frames), m.snippet3_mean, m.snippet3_std,
                 static_cast<long long>(m.snippets3), m.snippet5_mean, m.snippet5_std, static_cast<long long>(m.snippets5),
-                m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences));
+                m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences), m.forward_snippet3_mean,
+                m.forward_snippet5_mean);
   return buf;
 }
 
@@ -124,10 +136,12 @@ inline std::string odometry_json(const OdometryMetrics& m) {
   std::snprintf(buf, sizeof buf,
                 "{\"evaluated\": %s, \"sequences\": %lld, \"frames\": %lld, \"snippet_ate_3\": {\"mean\": %.6g, \"std\": %.6g, "
                 "\"snippets\": %lld}, \"snippet_ate_5\": {\"mean\": %.6g, \"std\": %.6g, \"snippets\": %lld}, "
-                "\"ate_sim3\": {\"rmse\": %.6g, \"scale\": %.6g, \"sequences\": %lld}}",
+                "\"ate_sim3\": {\"rmse\": %.6g, \"scale\": %.6g, \"sequences\": %lld}, "
+                "\"constant_forward\": {\"snippet_ate_3\": %.6g, \"snippet_ate_5\": %.6g}}",
                 m.evaluated ? "true" : "false", static_cast<long long>(m.sequences), static_cast<long long>(m.frames),
                 m.snippet3_mean, m.snippet3_std, static_cast<long long>(m.snippets3), m.snippet5_mean, m.snippet5_std,
-                static_cast<long long>(m.snippets5), m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences));
+                static_cast<long long>(m.snippets5), m.ate_rmse, m.ate_scale, static_cast<long long>(m.ate_sequences),
+                m.forward_snippet3_mean, m.forward_snippet5_mean);
   return buf;
 }
 

@@ -163,6 +163,14 @@ TEST_CASE("odometry metrics: exact relative poses score 0; a scale error is alig
   CHECK(m.ate_sequences == 2);
   CHECK(m.ate_rmse < 1e-6);
   CHECK(m.ate_scale == Approx(100.0));
+  CHECK(m.forward_snippet3_mean > 0);  // the synthetic camera turns and bobs
+  // On a straight path at constant speed a constant forward motion is exact.
+  insta_dm::eval::Trajectory line;
+  for (int i = 0; i < 6; ++i) line.push_back({Eigen::Matrix3d::Identity(), Eigen::Vector3d(0, 0, 0.8 * i)});
+  const OdometryMetrics straight = odometry_metrics({line}, {insta_dm::eval::relative_pose_vectors(line)});
+  CHECK(straight.forward_snippet3_mean < 1e-12);
+  CHECK(straight.forward_snippet5_mean < 1e-12);
+  CHECK(straight.ate_sequences == 0);  // collinear: no Sim(3) alignment
   // A prediction that does not move scores the ground truth's own motion.
   for (auto& r : rel)
     for (auto& xi : r) xi.setZero();
