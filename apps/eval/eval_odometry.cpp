@@ -15,7 +15,7 @@
 #include <CLI/CLI.hpp>
 
 #include <insta_dm/eval/odometry.hpp>
-#include <insta_dm/io/kitti_vis.hpp>
+#include <insta_dm/io/image.hpp>
 
 using namespace insta_dm;
 using namespace insta_dm::eval;
