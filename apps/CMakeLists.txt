@@ -14,6 +14,7 @@ if(INSTA_DM_BUILD_TOOLS)
   endfunction()
   # Each tool's folder registers its own tests (tests/apps/) when INSTA_DM_BUILD_TESTS is on.
   add_subdirectory(eval)
+  add_subdirectory(prepare)
 endif()
 
 if(INSTA_DM_BUILD_TORCH_EXAMPLES)
