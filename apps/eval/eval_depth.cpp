@@ -15,6 +15,7 @@
 
 #include <insta_dm/eval/depth.hpp>
 #include <insta_dm/io/npy.hpp>
+#include <insta_dm/resize.hpp>
 
 namespace fs = std::filesystem;
 using namespace insta_dm;
@@ -38,25 +39,14 @@ Tensor<double, 2> read_map(const std::string& path) {
   return t;
 }
 
-/// Bilinear resize to (h, w) with half-pixel centres (OpenCV's INTER_LINEAR, which SfMLearner's
-/// eval_depth.py uses to bring predictions to the ground truth's size); coordinates clamped at the border.
+/// The prediction at the ground truth's size: bilinear with centre-aligned pixels (insta_dm/resize.hpp;
+/// OpenCV's INTER_LINEAR, which SfMLearner's eval_depth.py uses).
 Tensor<double, 2> resize(const Tensor<double, 2>& in, Index h, Index w) {
   const Index H = in.shape()[0], W = in.shape()[1];
   if (H == h && W == w) return in;
+  const Tensor<double, 3> r = resize_image<double>(TensorView<const double, 3>(in.data(), {1, H, W}), h, w, ResizeFilter::bilinear);
   Tensor<double, 2> out({h, w});
-  for (Index y = 0; y < h; ++y) {
-    const double sy = std::clamp((static_cast<double>(y) + 0.5) * static_cast<double>(H) / static_cast<double>(h) - 0.5, 0.0,
-                                 static_cast<double>(H - 1));
-    const Index y0 = static_cast<Index>(sy), y1 = std::min(y0 + 1, H - 1);
-    const double fy = sy - static_cast<double>(y0);
-    for (Index x = 0; x < w; ++x) {
-      const double sx = std::clamp((static_cast<double>(x) + 0.5) * static_cast<double>(W) / static_cast<double>(w) - 0.5,
-                                   0.0, static_cast<double>(W - 1));
-      const Index x0 = static_cast<Index>(sx), x1 = std::min(x0 + 1, W - 1);
-      const double fx = sx - static_cast<double>(x0);
-      out(y, x) = (1 - fy) * ((1 - fx) * in(y0, x0) + fx * in(y0, x1)) + fy * ((1 - fx) * in(y1, x0) + fx * in(y1, x1));
-    }
-  }
+  std::copy(r.data(), r.data() + r.numel(), out.data());
   return out;
 }
 

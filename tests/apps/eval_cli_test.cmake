@@ -57,6 +57,12 @@ expect_out("all +0\\.0208 " "AbsRel 1/48 from disparities")
 run(0 ${DEPTH} --pred ${D}/pred --gt ${D}/gt --crop none --scaling none)
 expect_out("all +0\\.2708 " "AbsRel (0.5 + 1/24) / 2 without scaling")
 
+# A prediction at another size is resized bilinearly (centre-aligned, clamped) to the ground truth's:
+# pred 2 x 2 with columns 10, 25 -> columns 10, 10, 15, 20, 25, 25 against 10, 20, ..., 60 m; median
+# scale 35 / 17.5 = 2 -> 20, 20, 30, 40, 50, 50: AbsRel (1 + 0 + 0 + 0 + 0 + 1/6) / 6 = 0.1944.
+run(0 ${DEPTH} --pred ${D}/resize/pred --gt ${D}/resize/gt --crop none)
+expect_out("all +0\\.1944 " "the resized prediction's AbsRel")
+
 # Bad input: exit status 2 and a message naming what is wrong.
 run(2 ${DEPTH} --pred ${D}/gt_poses.txt --gt ${D}/gt)
 expect_err("--pred .*is not a folder" "a prediction path that is not a folder")
