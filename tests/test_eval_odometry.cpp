@@ -69,6 +69,12 @@ TEST_CASE("eval odometry: KITTI pose files round-trip; errors name the file and 
   CHECK_THROWS_WITH(read_trajectory(bad), Catch::Contains("line 2") && Catch::Contains("non-finite"));
   write_file(bad, std::string(kIdentityRow) + "2 0 0 0 0 1 0 0 0 0 1 0\n");
   CHECK_THROWS_WITH(read_trajectory(bad), Catch::Contains("line 2") && Catch::Contains("not a pose"));
+  // Just inside and just outside kRotationTolerance: R = diag(1 + 4e-4, 1, 1) (R^T R - I = 8e-4),
+  // diag(1 + 6e-4, 1, 1) (1.2e-3).
+  write_file(bad, "1.0004 0 0 0 0 1 0 0 0 0 1 0\n");
+  CHECK(read_trajectory(bad).size() == 1);
+  write_file(bad, "1.0006 0 0 0 0 1 0 0 0 0 1 0\n");
+  CHECK_THROWS_WITH(read_trajectory(bad), Catch::Contains("line 1") && Catch::Contains("not a pose"));
   write_file(bad, "-1 0 0 0 0 1 0 0 0 0 1 0\n");  // a reflection
   CHECK_THROWS_WITH(read_trajectory(bad), Catch::Contains("line 1") && Catch::Contains("determinant"));
   write_file(bad, "1 0 0 0 0 1 0 0 0 0 1 x\n");

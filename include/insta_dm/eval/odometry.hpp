@@ -56,8 +56,9 @@ using Vector3d = Eigen::Vector3d;
 using PoseVector = Vector6<double>;
 
 /// read_trajectory refuses a rotation block R with max |R^T R - I| above this (a 3x4 that is not a
-/// pose; KITTI's files, printed with 9 digits, are orthonormal to ~1e-8).
-constexpr double kRotationTolerance = 1e-4;
+/// pose). Files printed with 6 significant digits (KITTI's) are orthonormal to ~1e-6, with 4
+/// decimals to ~1e-4.
+constexpr double kRotationTolerance = 1e-3;
 /// umeyama refuses point sets whose cross-covariance has its second singular value below this times
 /// the first: collinear (or coincident) points, about whose line the rotation is undetermined.
 constexpr double kCollinearEpsilon = 1e-10;
