@@ -15,6 +15,7 @@ if(INSTA_DM_BUILD_TOOLS)
   # Each tool's folder registers its own tests (tests/apps/) when INSTA_DM_BUILD_TESTS is on.
   add_subdirectory(eval)
   add_subdirectory(prepare)
+  add_subdirectory(annotate)
 endif()
 
 if(INSTA_DM_BUILD_TORCH_EXAMPLES)

@@ -66,6 +66,7 @@ void bind_objective(py::module_& m);  // objective.cpp: InstanceWiseSynthesis, O
 void bind_training_objective(py::module_& m);  // training_objective.cpp: TrainingObjective
 void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 21-25)
 void bind_eval(py::module_& m);       // eval.cpp: the submodule evaluation (depth metrics, odometry)
+void bind_tracking(py::module_& m);   // tracking.cpp: auto-annotation, RLE, MOTS measures (submodule)
 
 // ---------------------------------------------------------------------------------------------
 // Messages
