@@ -136,7 +136,7 @@ def operations(x, opt_paper, opt_ref):
 
     ops["inverse_warp fwd+bwd"] = (torch_iw, ours_iw)
 
-    # forward warp (eq. 3-6), paper (alpha 2, splat) and reference (alpha 3, inverse resample)
+    # forward warp (eq. 3-4), paper (alpha 2, splat) and reference (alpha 3, inverse resample)
     for label, opt, o in [("paper a=2", opt_paper, pd), ("reference a=3", opt_ref, rd)]:
         ops[f"forward_warp {label} fwd"] = (
             lambda o=o: R.forward_warp(t["image"], t["depth"], t["pose"], t["K"], t["masks"], o, ambiguity=False),
@@ -158,7 +158,7 @@ def operations(x, opt_paper, opt_ref):
 
         ops[f"forward_warp {label} fwd+bwd"] = (torch_fw, ours_fw)
 
-    # instance-wise reconstruction (eq. 12-20), N instances
+    # instance-wise reconstruction (eq. 10-18), N instances
     names = ["image", "depth", "depth2", "background", "pose", "image2", "depth", "masks", "object_pose", "K"]
     diff = [0, 1, 2, 4, 5, 6, 8]
 

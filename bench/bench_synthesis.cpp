@@ -1,5 +1,5 @@
-// bench_synthesis: forward warp (eq. 3-6) at alpha 2 and 3, and the instance-wise reconstruction
-// (eq. 12-20) with 0, 1, 3 and 8 instances per image; forward and forward + backward; and the
+// bench_synthesis: forward warp (eq. 3-4) at alpha 2 and 3, and the instance-wise reconstruction
+// (eq. 10-18) with 0, 1, 3 and 8 instances per image; forward and forward + backward; and the
 // library's share of a training step (the objective of eq. 1 for a target and 2 reference frames,
 // 3 instances, forward and backward); float, B = 4, C = 3, 256x832, 1 and 2 OpenMP threads.
 //

@@ -11,7 +11,7 @@
 #   scripts/train.sh                               # train with the defaults
 #   scripts/train.sh --steps 2000 --size 416x128   # longer, larger (any 'train' option)
 #   scripts/train.sh --data /path/to/KITTI_VIS     # a KITTI-VIS-layout folder instead
-#   scripts/train.sh ablation --steps 300          # the six configurations of the paper's Table 1
+#   scripts/train.sh ablation --steps 300          # the six configurations of the paper's Table 3
 #   scripts/train.sh eval --checkpoint out/train/checkpoint.pt
 #   scripts/train.sh infer --checkpoint out/train/checkpoint.pt photo.png
 #   scripts/train.sh --help                        # every option

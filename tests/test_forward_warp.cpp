@@ -1,4 +1,4 @@
-// Forward warping, paper eq. 3-6 (insta_dm/forward_warp.hpp): known answers, z-buffer,
+// Forward warping, paper eq. 3-4 (insta_dm/forward_warp.hpp): known answers, z-buffer,
 // rounding conventions, finite differences of the backward, thread determinism, errors.
 #include <catch2/catch.hpp>
 

@@ -1,4 +1,4 @@
-// Instance-wise reconstruction, paper eq. 12-20 (insta_dm/instance_synthesis.hpp), and the mask
+// Instance-wise reconstruction, paper eq. 10-18 (insta_dm/instance_synthesis.hpp), and the mask
 // helpers of insta_dm/masks.hpp: known answers, finite differences, determinism, errors.
 #include <catch2/catch.hpp>
 
@@ -17,7 +17,7 @@ using namespace insta_dm;
 using insta_dm::test::Rng;
 using Catch::Matchers::Contains;
 
-TEST_CASE("background mask is 1 only where no instance of either frame is (eq. 7)", "[masks]") {
+TEST_CASE("background mask is 1 only where no instance of either frame is (eq. 5)", "[masks]") {
   Tensor<float, 4> m1({1, 2, 1, 4}), m2({1, 1, 1, 4}), bg({1, 1, 1, 4});
   m1(0, 0, 0, 0) = 1;
   m1(0, 1, 0, 1) = 1;
@@ -197,9 +197,9 @@ struct SynthOut {
 
 }  // namespace
 
-TEST_CASE("without instances the reconstruction is the masked inverse warp (eq. 12)", "[instance_synthesis]") {
+TEST_CASE("without instances the reconstruction is the masked inverse warp (eq. 10)", "[instance_synthesis]") {
   // M^ = the background mask times the inverse warp's in-view mask (BackgroundValidity::in_view), or
-  // the background mask alone (BackgroundValidity::mask, eq. 16 as printed).
+  // the background mask alone (BackgroundValidity::mask, eq. 14 as printed).
   SynthProblem p(61);
   for (auto& v : p.warped_masks.storage()) v = 0;
   Tensor<double, 4> warped({2, 3, 10, 14}), in_view({2, 1, 10, 14}), zsc({2, 1, 10, 14}), sampled({2, 1, 10, 14});
@@ -228,7 +228,7 @@ TEST_CASE("without instances the reconstruction is the masked inverse warp (eq. 
   }
 }
 
-TEST_CASE("static scene, identity motions: background + instances rebuild the frame (eq. 14, 16)",
+TEST_CASE("static scene, identity motions: background + instances rebuild the frame (eq. 12, 14)",
           "[instance_synthesis][convention]") {
   SynthProblem p(62);
   for (auto& v : p.ego.storage()) v = 0;

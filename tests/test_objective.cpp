@@ -139,7 +139,7 @@ TEST_CASE("objective rejects object poses of the wrong shape", "[objective][erro
 }
 
 // ------------------------------------------------------------------------------------------------
-// The three-frame cyclic scheme (Fig. 7) with the re-arranged Obj-PoseNet batch (§3.3).
+// The three-frame cyclic scheme (Fig. 5) with the re-arranged Obj-PoseNet batch (§3.3).
 
 namespace {
 
@@ -220,7 +220,7 @@ double dot(const Tensor<double, 4>& a, const Tensor<double, 4>& b) {
   return s;
 }
 
-/// S = L + <G1, first> + <G2, second> (the Obj-PoseNet inputs, eq. 11, with fixed upstream
+/// S = L + <G1, first> + <G2, second> (the Obj-PoseNet inputs, eq. 9, with fixed upstream
 /// gradients G1, G2) as a function of every input; its backward against finite differences.
 void check_three_frame_gradients(Variant variant, bool normalise, Index depth_stride = 3) {
   Options opt = Options::paper();
@@ -306,7 +306,7 @@ TEST_CASE("three-frame objective: §3.3 scales each instance's motion gradient b
   check_three_frame_gradients(Variant::full, true, 7);
 }
 
-TEST_CASE("three-frame objective, Table 1's other configurations: gradients by finite differences",
+TEST_CASE("three-frame objective, Table 3's other configurations: gradients by finite differences",
           "[objective][derivative]") {
   for (Variant v : {Variant::baseline, Variant::baseline_gc, Variant::inverse, Variant::inverse_gc, Variant::forward}) {
     INFO(name_of(v));
@@ -361,7 +361,7 @@ TEST_CASE("three-frame objective: stage by stage (one autograd Function each) eq
       CHECK(staged.second[d].storage()[i] == Approx(whole.second[d].storage()[i]).margin(1e-14));
 }
 
-TEST_CASE("three-frame objective: swapped pairs are inverted and same-direction motions averaged (Fig. 7)",
+TEST_CASE("three-frame objective: swapped pairs are inverted and same-direction motions averaged (Fig. 5)",
           "[objective][convention]") {
   Triple p(93);
   Objective<double> f(Options::paper(), three_frame_config(Variant::full, true));

@@ -1,5 +1,5 @@
 // The forward geometry, the instance-wise synthesis and the objective against the exact ground
-// truth of the synthetic scenes: hole statistics of forward warping (paper Fig. 5), instance-wise
+// truth of the synthetic scenes: hole statistics of forward warping (paper Fig. 4), instance-wise
 // reconstruction of moving objects vs ego-only inverse warping (Fig. 3), propagated masks vs the
 // true masks, and the objective's minimum at the true depth and motions.
 #include <catch2/catch.hpp>
@@ -97,7 +97,7 @@ double err2(const Tensor<float, 4>& a, const Tensor<float, 4>& b, Index y, Index
 
 }  // namespace
 
-TEST_CASE("scenes: pre-upsampling by alpha fills the holes of forward warping (Fig. 5)", "[scenes][forward_warp]") {
+TEST_CASE("scenes: pre-upsampling by alpha fills the holes of forward warping (Fig. 4)", "[scenes][forward_warp]") {
   double hole[4] = {0, 0, 0, 0};
   long n = 0;
   for (std::uint64_t seed : {1, 2}) {
@@ -134,7 +134,7 @@ TEST_CASE("scenes: instance-wise synthesis fixes moving objects; propagated mask
           "[scenes][instance_synthesis]") {
   // Target frame t+1 synthesised from frame t with the true depths and motions, on target pixels
   // seen in frame t and away from surface boundaries. Pixels that two instances claim (M^ > 1: one
-  // instance's warp lands on another's, eq. 14 then adds both) are counted apart.
+  // instance's warp lands on another's, eq. 12 then adds both) are counted apart.
   for (auto mode : {ForwardImageMode::splat, ForwardImageMode::inverse_resample}) {
     Psnr static_bg, moving_ego, moving_inst, parked_inst;
     long overlap = 0;
@@ -187,8 +187,8 @@ TEST_CASE("scenes: instance-wise synthesis fixes moving objects; propagated mask
       }
     }
     const double iou = iou_sum / iou_n;
-    std::printf("[test_synthesis_scenes] %s, 416x128, seeds 1-3: static background (eq. 12) %.2f dB (%ld px); moving "
-                "objects: ego-only inverse warp %.2f dB, instance-wise fw->iw (eq. 13) %.2f dB (%ld px); parked objects "
+    std::printf("[test_synthesis_scenes] %s, 416x128, seeds 1-3: static background (eq. 10) %.2f dB (%ld px); moving "
+                "objects: ego-only inverse warp %.2f dB, instance-wise fw->iw (eq. 11) %.2f dB (%ld px); parked objects "
                 "fw->iw %.2f dB (%ld px); %ld px claimed by two instances; propagated vs true target masks: mean IoU "
                 "%.3f over %d instances\n",
                 mode == ForwardImageMode::splat ? "splat (paper)" : "inverse_resample (reference)", static_bg.value(),
@@ -257,7 +257,7 @@ TEST_CASE("scenes: the objective is minimal at the true depth and object motion"
         den += 1;
       }
     double value = den > 0 ? num / den : 1e9;
-    if (instances) {  // + L_h (eq. 25) of the object in the target, with its true height as p_h
+    if (instances) {  // + L_h (eq. 23) of the object in the target, with its true height as p_h
       Tensor<float, 4> mask({1, 1, p.H, p.W});
       for (Index y = 0; y < p.H; ++y)
         for (Index x = 0; x < p.W; ++x) mask(0, 0, y, x) = p.masks[1](0, best, y, x);

@@ -18,7 +18,7 @@
 
 namespace insta_dm::train {
 
-// The six configurations of the paper's Table 1 are the library's (insta_dm/objective.hpp).
+// The six configurations of the paper's Table 3 are the library's (insta_dm/objective.hpp).
 using insta_dm::all_variants;
 using insta_dm::flags_of;
 using insta_dm::name_of;
@@ -101,7 +101,7 @@ struct StepLog {
                                ///< PoseNet tells the direction of travel
   double obj_translation = 0;  ///< mean |t| of the predicted object motions of valid instances
   double mean_depth = 0;       ///< mean predicted depth of the target frames
-  double valid_fraction = 0;   ///< mean of the valid mask M^ (eq. 16) over the four directions
+  double valid_fraction = 0;   ///< mean of the valid mask M^ (eq. 14) over the four directions
   std::int64_t instances = 0;  ///< instances in the re-arranged Obj-PoseNet batch
   // The predicted translations against the ground truth, where the data has it (the synthetic data;
   // Batch::ego_motion, object_motion in data.hpp), over the four directions; NaN without it:
@@ -141,7 +141,7 @@ struct EvalConfig {
   int threads = 0;
 };
 
-/// Evaluates a checkpoint's DepthNet on the held-out frames (paper Table 1/2 metrics).
+/// Evaluates a checkpoint's DepthNet on the held-out frames (paper Table 3/2 metrics).
 EvalResult evaluate(const EvalConfig& config);
 
 struct InferConfig {

@@ -109,7 +109,7 @@ struct Batch {
   /// (t -> t+1), frames 0 = t-1, 1 = t, 2 = t+1:
   ///   ego_motion[d]    (B, 3)     of P^0_{t->s} = T_{c_s <- c_t}, the ego-motion that warps I_s to I_t;
   ///   object_motion[d] (B, N, 3)  of P^k_{t->fw} = T_{c_t <- w} T_{w <- o}(s) T_{o <- w}(t) T_{w <- c_t},
-  ///                    object k's motion from the target to the intermediate frame (eq. 11):
+  ///                    object k's motion from the target to the intermediate frame (eq. 9):
   ///                    zero for a parked object; NaN where unknown (an empty channel, an object
   ///                    absent in either frame, or channels of different objects in the three frames).
   bool has_motion = false;  ///< every sample's scene has camera poses

@@ -5,7 +5,7 @@
 //   insta_dm_train train --data KITTI_VIS --size 832x256 --steps 200000
 //   insta_dm_train eval --checkpoint out/train/checkpoint.pt
 //   insta_dm_train infer --checkpoint out/train/checkpoint.pt image.png
-//   insta_dm_train ablation --steps 300       # the six configurations of the paper's Table 1
+//   insta_dm_train ablation --steps 300       # the six configurations of the paper's Table 3
 //
 // Exit status: 0 success, 2 bad command line or data, 3 the loss became NaN (the last good
 // checkpoint is kept), 1 anything else.
@@ -72,7 +72,7 @@ void add_train_options(CLI::App* app, Cli& c) {
   TrainConfig& t = c.train;
   add_data_options(app, c, true);
   app->add_option("--out", t.out, "run folder (log.csv, checkpoint.pt, pictures/, eval.json)")->capture_default_str();
-  app->add_option("--variant", c.variant, "full, forward, inverse+gc, inverse, baseline+gc, baseline (Table 1)")
+  app->add_option("--variant", c.variant, "full, forward, inverse+gc, inverse, baseline+gc, baseline (Table 3)")
       ->capture_default_str();
   app->add_option("--preset", c.preset, "paper or reference (the released code's choices)")
       ->check(CLI::IsMember({"paper", "reference"}))
@@ -100,7 +100,7 @@ void add_train_options(CLI::App* app, Cli& c) {
                   "pixels L_r counts: window (whole SSIM window valid; paper preset) or pixel (reference)")
       ->check(CLI::IsMember({"window", "pixel"}));
   app->add_option("--background-validity", c.background_validity,
-                  "M^'s background term: in_view (view-exiting pixels invalid; default) or mask (eq. 16 as printed)")
+                  "M^'s background term: in_view (view-exiting pixels invalid; default) or mask (eq. 14 as printed)")
       ->check(CLI::IsMember({"in_view", "mask"}));
   app->add_option("--disparity", t.disparity, "DepthNet output: sigmoid or softplus")
       ->check(CLI::IsMember({"sigmoid", "softplus"}))
@@ -169,7 +169,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   CLI::App* train_cmd = app.add_subcommand("train", "train (default: the built-in synthetic dataset, a few minutes)");
   add_train_options(train_cmd, c);
-  CLI::App* ablation_cmd = app.add_subcommand("ablation", "train and evaluate the six configurations of Table 1");
+  CLI::App* ablation_cmd = app.add_subcommand("ablation", "train and evaluate the six configurations of Table 3");
   add_train_options(ablation_cmd, c);
   ablation_cmd->add_option("--variants", c.variants, "a subset, e.g. baseline+gc,full")->delimiter(',');
   CLI::App* eval_cmd = app.add_subcommand("eval", "evaluate a checkpoint on the held-out frames");
@@ -209,7 +209,7 @@ int main(int argc, char** argv) {
         for (const auto& v : c.variants) a.variants.push_back(parse_variant(v));
       }
       const auto rows = ablation(a);
-      std::cout << "\nAbsRel of the six configurations of Table 1 (same budget: " << c.train.steps << " steps):\n"
+      std::cout << "\nAbsRel of the six configurations of Table 3 (same budget: " << c.train.steps << " steps):\n"
                 << format_ablation_table(rows) << "written: " << c.train.out << "/ablation.json\n";
     } else if (eval_cmd->parsed()) {
       EvalConfig e;

@@ -1,11 +1,11 @@
-// apps/train/metrics.hpp: the depth metrics of the paper's Tables 1 and 2 on the training
+// apps/train/metrics.hpp: the depth metrics of the paper's Tables 3 and 4 on the training
 // application's held-out frames, through the library's evaluator (insta_dm/eval/depth.hpp: the
 // Eigen et al. protocol, one implementation), with the application's subsets.
 //
 // Options: the library's defaults (1e-3 .. 80 m, per-image median scaling, clamped, averaged per
 // image) except the crop: none, since the held-out frames are the synthetic ones or KITTI-VIS
 // frames at the network size, not KITTI's raw ground truth. The subsets are all valid pixels,
-// background pixels (no instance) and object pixels (any instance), as in Table 1, and, where the
+// background pixels (no instance) and object pixels (any instance), as in Table 3, and, where the
 // data says how each object moves (the synthetic scenes' objects.txt), the object pixels split by
 // motion: parked, moving, and moving with the camera (the paper's "infinite depth" case: such
 // objects look static in the image). An image without pixels of a subset does not count for it.

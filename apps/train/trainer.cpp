@@ -1,7 +1,7 @@
 // apps/train/trainer.cpp: the training application of the complete method (paper §3, §4.1): the
-// loop around examples/train's training step (step.hpp: the three-frame cyclic scheme of Fig. 7 on
+// loop around examples/train's training step (step.hpp: the three-frame cyclic scheme of Fig. 5 on
 // the library's objective, insta_dm/objective.hpp), its checkpoints, CSV logs, pictures,
-// evaluation, inference and the Table 1 ablation. See api.hpp for the interface and README.md in
+// evaluation, inference and the Table 3 ablation. See api.hpp for the interface and README.md in
 // this folder for a tour.
 // Where the data has ground-truth poses (the synthetic data), every step also compares the
 // predicted translations with the true ones (check_motion, StepLog's *_motion_* columns).
@@ -913,7 +913,7 @@ std::vector<std::string> infer(const InferConfig& config) {
 // ablation
 
 std::string format_ablation_table(const std::vector<AblationRow>& rows) {
-  // The paper's Table 1 (KITTI Eigen split) beside ours, for orientation only.
+  // The paper's Table 3 (KITTI Eigen split) beside ours, for orientation only.
   static const double paper[6][3] = {{0.156, 0.142, 0.396}, {0.137, 0.124, 0.309}, {0.151, 0.138, 0.377},
                                      {0.146, 0.131, 0.362}, {0.143, 0.133, 0.285}, {0.124, 0.119, 0.178}};
   std::ostringstream os;

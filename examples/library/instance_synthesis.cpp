@@ -1,11 +1,11 @@
 // instance_synthesis: the instance-wise view synthesis of the paper (§3.2) on a scene with one
-// moving car: stage A forward-warps the source with the ego-motion (eq. 3-6, 9, 10), stage B
-// inverse-warps the intermediate frame per instance with the object motion (eq. 12-16, 19).
+// moving car: stage A forward-warps the source with the ego-motion (eq. 3-4, 7, 8), stage B
+// inverse-warps the intermediate frame per instance with the object motion (eq. 10-14, 17).
 //
 //   build/examples/library/instance_synthesis    (exit status 1 when a check fails)
 //
 // Frames 0 (source s) and 1 (target t) with exact depths, masks and motions. Check: with the true
-// object motion P^1_{t->s} the car is reconstructed better, and its propagated mask (eq. 15)
+// object motion P^1_{t->s} the car is reconstructed better, and its propagated mask (eq. 13)
 // matches the true target mask better, than with the identity object motion (the car taken as
 // static).
 #include <algorithm>
@@ -65,7 +65,7 @@ int main() {
   const Vector6<double> e_st = synthetic::camera_motion(scene, 0, 1), e_ts = synthetic::camera_motion(scene, 1, 0);
   for (int k = 0; k < 6; ++k) ego_st(0, k) = e_st(k), ego_ts(0, k) = e_ts(k);
 
-  // Stage A (eq. 9, 10): I^fw, D^fw, M^fw = F_fw(I_s, D_s, P^0_{s->t}), masks rounded (eq. 15).
+  // Stage A (eq. 7, 8): I^fw, D^fw, M^fw = F_fw(I_s, D_s, P^0_{s->t}), masks rounded (eq. 13).
   Options opt;  // the paper's settings: alpha = 2, splat, ceil
   Tensor<double, 4> I_fw({1, 3, H, W}), D_fw({1, 1, H, W}), V_fw({1, 1, H, W}), M_fw({1, 1, H, W});
   Tensor<std::int32_t, 4> winner({1, 1, H, W});
@@ -73,11 +73,11 @@ int main() {
   forward_warp<double>({I_s.cview(), D_s.cview(), ego_st.cview(), K.cview(), M_s.cview()},
                        {I_fw.view(), D_fw.view(), V_fw.view(), M_fw.view(), winner.view()}, fw_ws, opt);
   round_masks<double>(M_fw.view(), opt.mask_rounding);
-  // The background mask M^0 of eq. 7: no instance in either frame.
+  // The background mask M^0 of eq. 5: no instance in either frame.
   Tensor<double, 4> M_bg({1, 1, H, W});
   background_mask<double>(M_s.cview(), M_t.cview(), M_bg.view());
 
-  // Stage B (eq. 12-16, 19) for an object motion P^1_{t->s}: the motion of the car's target points
+  // Stage B (eq. 10-14, 17) for an object motion P^1_{t->s}: the motion of the car's target points
   // to where the intermediate frame shows them (the car at time s seen from camera t).
   const auto stage_b = [&](const Vector6<double>& object_motion) {
     Tensor<double, 3> obj({1, 1, 6});

@@ -1,5 +1,5 @@
 // inverse_warp: inverse warping (paper eq. 2) of a synthetic frame pair, the photometric error
-// L_r (eq. 21) and its backward to the depth and the pose, chained by hand the way an autograd
+// L_r (eq. 19) and its backward to the depth and the pose, chained by hand the way an autograd
 // wrapper chains them.
 //
 //   build/examples/library/inverse_warp          (exit status 1 when a check fails)
@@ -44,7 +44,7 @@ Evaluation evaluate(const Tensor<double, 4>& source, const Tensor<double, 4>& ta
   const InverseWarpInputs<double> in{source.cview(), depth.cview(), pose.cview(), K.cview(), {}};
   Tensor<double, 4> warped({1, C, H, W}), valid({1, 1, H, W});
   inverse_warp<double>(in, {warped.view(), valid.view(), {}, {}});
-  // Eq. 21 with V = M^ = valid: no instances and no D^diff weighting in this example.
+  // Eq. 19 with V = M^ = valid: no instances and no D^diff weighting in this example.
   const ReconstructionInputs<double> lr{target.cview(), warped.cview(), valid.cview(), valid.cview()};
   LossWorkspace<double> loss_ws;
   Evaluation e;
@@ -87,7 +87,7 @@ int main() {
   delta << 0.03, -0.02, 0.15, 0.004, -0.006, 0.003;
   const Evaluation at_truth = evaluate(source, target, depth, K, truth);
   const Evaluation at_perturbed = evaluate(source, target, depth, K, truth + delta);
-  std::printf("inverse warp of frame 0 into frame 1 (%ld x %ld), L_r of eq. 21 (paper form)\n", long(scene.width),
+  std::printf("inverse warp of frame 0 into frame 1 (%ld x %ld), L_r of eq. 19 (paper form)\n", long(scene.width),
               long(scene.height));
   print("true pose", truth, at_truth);
   print("perturbed pose", truth + delta, at_perturbed);

@@ -2,12 +2,12 @@
 // Monocular Videos" in a minimal LibTorch training loop, read end to end in one sitting:
 //   the data    synthetic driving scenes rendered in memory by the library (insta_dm/synthetic/),
 //               three-frame samples (t-1, t, t+1) with instance masks whose channel k is object k;
-//   the step    step.cpp: DepthNet, Ego-PoseNet, stage A, Obj-PoseNet, stage B (paper §3, Fig. 7),
+//   the step    step.cpp: DepthNet, Ego-PoseNet, stage A, Obj-PoseNet, stage B (paper §3, Fig. 5),
 //               with L of eq. 1 computed and differentiated by the library (objective_fn.hpp);
 //   the loop    Adam (beta 0.9, 0.999, lr 1e-4; p_h at a tenth), a loss line every few steps, and
 //               the depth error of the target frames against the renderer's true depth.
 // The application around it (apps/train: checkpoints, evaluation, inference, the ablation of
-// Table 1, KITTI-VIS data, pictures, diagnostics) runs this same step.
+// Table 3, KITTI-VIS data, pictures, diagnostics) runs this same step.
 //
 //   insta_dm_train_minimal [steps=200] [threads=2] [width=208] [height=64]
 #include <algorithm>
@@ -130,7 +130,7 @@ int main(int argc, char** argv) {
               static_cast<long long>(height));
   const Dataset data = render_dataset(4, 12, 4, width, height);
 
-  // The paper's configuration: every loss of eq. 1 with its weights, the full method of Table 1.
+  // The paper's configuration: every loss of eq. 1 with its weights, the full method of Table 3.
   Model model("sigmoid", 0.02);
   TorchObjective objective(Options::paper(), step_config(Variant::full, /*temporal_pose=*/true));
   std::vector<torch::Tensor> networks, prior{model->height_prior};

@@ -34,7 +34,7 @@ class TorchObjective {
   /// Stage A: images and masks per frame ((B, C, H, W), (B, N, H, W)), K (B, 3, 3).
   Warped warp(const std::vector<torch::Tensor>& images, const std::vector<torch::Tensor>& masks,
               const torch::Tensor& K, const torch::Tensor& depth, const torch::Tensor& ego);
-  /// Obj-PoseNet's input pairs (eq. 11) in the configured order; total = instances().total().
+  /// Obj-PoseNet's input pairs (eq. 9) in the configured order; total = instances().total().
   std::pair<torch::Tensor, torch::Tensor> object_inputs(const Warped& warped);
   /// Stage B and L (eq. 1); the arguments are those given to and returned by warp.
   torch::Tensor evaluate(const torch::Tensor& depth, const torch::Tensor& ego, const Warped& warped,

@@ -1,6 +1,6 @@
 // examples/train/ops.hpp: the library's small helpers that the training step and its diagnostics
 // call on LibTorch tensors besides the objective (objective_fn.hpp): the background mask of the
-// Ego-PoseNet input (eq. 7, 8), a differentiable pose inverse for the pose order, and two
+// Ego-PoseNet input (eq. 5, 6), a differentiable pose inverse for the pose order, and two
 // diagnostics without gradient.
 #pragma once
 
@@ -10,7 +10,7 @@
 
 namespace insta_dm::train {
 
-/// M^0 of eq. 7 (no gradient).
+/// M^0 of eq. 5 (no gradient).
 torch::Tensor background_mask(const torch::Tensor& masks_1, const torch::Tensor& masks_2);
 
 /// Plain inverse warp of an image (eq. 2), no gradient: for pictures.

@@ -34,7 +34,7 @@ StepOutput training_step(Model& model, TorchObjective& objective, const StepInpu
   // 1. Depth of the three frames in one batch.
   r.depth = in.depth.defined() ? in.depth : model->depth->forward(torch::cat({I[0], I[1], I[2]}));
 
-  // 2. Ego-motion: pairs (t-1, t) and (t, t+1) with the background of both frames (eq. 7, 8).
+  // 2. Ego-motion: pairs (t-1, t) and (t, t+1) with the background of both frames (eq. 5, 6).
   const std::array<Tensor, 3> norm = {normalize_image(I[0]), normalize_image(I[1]), normalize_image(I[2])};
   std::array<Tensor, 2> bg;
   for (int p = 0; p < 2; ++p) bg[p] = instances ? background_mask(M[2 * p], M[1]) : torch::ones({B, 1, H, W});

@@ -1,7 +1,7 @@
 // examples/train/step.hpp: the networks of the method and one training step of the paper's
-// three-frame cyclic scheme (§4.1, Fig. 7) on the library's objective (objective_fn.hpp):
+// three-frame cyclic scheme (§4.1, Fig. 5) on the library's objective (objective_fn.hpp):
 //   1. DepthNet on the three frames t-1, t, t+1;
-//   2. Ego-PoseNet on the background-masked pairs (eq. 7, 8): P^0 between t and t-1, t and t+1, in
+//   2. Ego-PoseNet on the background-masked pairs (eq. 5, 6): P^0 between t and t-1, t and t+1, in
 //      both orders (pose_order "both") or the temporal order only, the reverse by pose_inverse;
 //   3. stage A of the four directions (t-1 -> t, t -> t-1, t+1 -> t, t -> t+1);
 //   4. Obj-PoseNet on the re-arranged instance pairs of all four directions at once (§3.3);
@@ -27,7 +27,7 @@ struct ModelImpl : torch::nn::Module {
 };
 TORCH_MODULE(Model);
 
-/// The objective configuration of a training step: the three-frame scheme, Table 1's `variant`,
+/// The objective configuration of a training step: the three-frame scheme, Table 3's `variant`,
 /// Obj-PoseNet pairs in temporal order when `temporal_pose`, the networks' image normalisation.
 ObjectiveConfig step_config(Variant variant, bool temporal_pose);
 

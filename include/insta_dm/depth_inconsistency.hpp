@@ -1,4 +1,4 @@
-// insta_dm/depth_inconsistency.hpp: the depth-inconsistency map of paper eq. 17-18,
+// insta_dm/depth_inconsistency.hpp: the depth-inconsistency map of paper eq. 15-16,
 //     D^diff = M (.) |D_a - D_b| / (D_a + D_b),
 // D_a the source depth brought into the target frame by warping, D_b the computed (scale-consistent)
 // depth D^sc of the target points (SC-SfMLearner). Per pixel and as a map, with derivatives.
@@ -82,8 +82,8 @@ std::array<Index, 3> check_depth_pair(const char* fn, const TensorView<const T, 
 
 }  // namespace detail
 
-/// D^diff of eqs. 17-18 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
-/// optional (undefined: 1). For positive depths this is eq. 17 exactly (the value lies in [0, 1)).
+/// D^diff of eqs. 15-16 as a map: out = M * min(|Da - Db| / (Da + Db), 1), all (B, 1, H, W); M
+/// optional (undefined: 1). For positive depths this is eq. 15 exactly (the value lies in [0, 1)).
 /// Where Da + Db <= 0 it is 1 (as the per-pixel depth_inconsistency above), and the
 /// clamp at 1 (the reference's) keeps V = 1 - D^diff in [0, 1] for depths of mixed sign. NaN depth
 /// gives NaN. Where M = 0 the output is 0 whatever the depths (holes of a forward warp read 0).

@@ -1,11 +1,11 @@
-// insta_dm/forward_warp.hpp: forward projective geometry, paper eq. 3-6, with its backward.
+// insta_dm/forward_warp.hpp: forward projective geometry, paper eq. 3-4, with its backward.
 //
 // The source frame is warped into the target frame with the source's own depth and the pose
 // P_{s->t}:
 //   1. upsample the source depth by alpha (nearest) and the intrinsics with it (eq. 4,
 //      Options::intrinsics): sub-pixel (xu, yu) of the (alpha H, alpha W) grid carries the depth,
 //      colour and masks of source pixel (xu / alpha, yu / alpha);
-//   2. p_t ~ K P_{s->t} D^up(p_u) (K^up)^-1 p_u   (eq. 5), Z = depth in the target camera;
+//   2. p_t ~ K P_{s->t} D^up(p_u) (K^up)^-1 p_u   (eq. 3), Z = depth in the target camera;
 //   3. splat to the integer pixel (Options::splat_rounding); drop points outside the view and
 //      points with Z <= min_depth (behind the camera: they would otherwise win the z-buffer);
 //   4. z-buffer: per target pixel the nearest point wins. The test is a 64-bit atomic max over
@@ -170,7 +170,7 @@ InverseWarpInputs<T> resample_inputs(const ForwardWarpInputs<T>& in, const Forwa
 
 }  // namespace detail
 
-/// Forward warp of a batch (eq. 3-6); see the header comment. All of out.warped, out.depth,
+/// Forward warp of a batch (eq. 3-4); see the header comment. All of out.warped, out.depth,
 /// out.valid and out.source_index are required (the backward needs source_index and depth).
 template <class T>
 void forward_warp(const ForwardWarpInputs<T>& in, const ForwardWarpOutputs<T>& out, ForwardWarpWorkspace<T>& ws,

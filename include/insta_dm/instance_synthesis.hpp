@@ -1,22 +1,22 @@
 // insta_dm/instance_synthesis.hpp: instance-wise view synthesis and geometric consistency,
-// paper eq. 12-20, with the analytic backward.
+// paper eq. 10-18, with the analytic backward.
 //
 // Synthesising the target frame t from the source frame s happens in two stages with the
 // Obj-PoseNet in between:
 //   A. forward_warp (forward_warp.hpp) of I_s and its masks with D_s and the ego-motion P^0_{s->t}
-//      (eq. 9, 10), then round_masks (masks.hpp): the intermediate frame I^fw, D^fw, M^fw;
-//      instance_images gives the Obj-PoseNet inputs (eq. 11), which predicts P^k_{t->s}.
+//      (eq. 7, 8), then round_masks (masks.hpp): the intermediate frame I^fw, D^fw, M^fw;
+//      instance_images gives the Obj-PoseNet inputs (eq. 9), which predicts P^k_{t->s}.
 //   B. instance_reconstruction (this file), for every target pixel p with depth D_t(p):
-//        background (eq. 12)   I^iw,0 = M^0 (.) F_iw(I_s, D_t, P^0_{t->s})
-//        instance k (eq. 13)   I^{fw->iw,k} = F_iw(M^{fw,k} (.) I^fw, D_t, P^k_{t->s})
-//        masks (eq. 15)        M^k = round(F_iw(M^{fw,k}, D_t, P^k_{t->s}))   (Options::mask_rounding)
-//        image (eq. 14)        I^ = I^iw,0 + sum_k I^{fw->iw,k}
-//        valid (eq. 16)        M^ = M^0 [p_s in view] + sum_k M^k   (Options::background_validity)
+//        background (eq. 10)   I^iw,0 = M^0 (.) F_iw(I_s, D_t, P^0_{t->s})
+//        instance k (eq. 11)   I^{fw->iw,k} = F_iw(M^{fw,k} (.) I^fw, D_t, P^k_{t->s})
+//        masks (eq. 13)        M^k = round(F_iw(M^{fw,k}, D_t, P^k_{t->s}))   (Options::mask_rounding)
+//        image (eq. 12)        I^ = I^iw,0 + sum_k I^{fw->iw,k}
+//        valid (eq. 14)        M^ = M^0 [p_s in view] + sum_k M^k   (Options::background_validity)
 //        inconsistency (17-19) Ddiff = M^0 dd(D^iw,0, D^sc,0) + sum_k M^k dd(D^{fw->iw,k}, D^sc,k)
 //                              dd(a, b) = |a - b| / (a + b), where D^iw,0 = D_s sampled with the
 //                              background motion, D^{fw->iw,k} = D^fw sampled with P^k, and D^sc the
 //                              computed depths of the two inverse warps (inverse_warp.hpp)
-//        weight (eq. 20)       V = (1 - Ddiff) (.) M^
+//        weight (eq. 18)       V = (1 - Ddiff) (.) M^
 // dd is depth_inconsistency (depth_inconsistency.hpp). Out-of-view samples read 0 (zeros padding),
 // so they get dd = 1 and V = 0 on their own; by default they are also outside M^, so that they count
 // in neither L_g nor the normalisers (BackgroundValidity::mask keeps them in M^).
@@ -58,7 +58,7 @@ struct InstanceReconstructionInputs {
   TensorView<const T, 4> source_image;  ///< I_s (B, C, H, W)
   TensorView<const T, 4> source_depth;  ///< D_s (B, 1, H, W)
   TensorView<const T, 4> target_depth;  ///< D_t (B, 1, H, W)
-  TensorView<const T, 4> background;    ///< M^0_{s,t} (B, 1, H, W), eq. 7
+  TensorView<const T, 4> background;    ///< M^0_{s,t} (B, 1, H, W), eq. 5
   TensorView<const T, 2> ego_pose;      ///< P^0_{t->s} (B, 6)
   TensorView<const T, 4> warped_image;  ///< I^fw_{s->t} (B, C, H, W), stage A
   TensorView<const T, 4> warped_depth;  ///< D^fw_{s->t} (B, 1, H, W), stage A
@@ -69,11 +69,11 @@ struct InstanceReconstructionInputs {
 
 template <class T>
 struct InstanceReconstructionOutputs {
-  TensorView<T, 4> reconstruction;    ///< I^_{s->t}, eq. 14 (B, C, H, W)
-  TensorView<T, 4> valid_mask;        ///< M^_{s->t}, eq. 16 (B, 1, H, W)
-  TensorView<T, 4> inconsistency;     ///< D^diff_{s->t}, eq. 19 (B, 1, H, W)
-  TensorView<T, 4> weight;            ///< V_{s->t}, eq. 20 (B, 1, H, W)
-  TensorView<T, 4> propagated_masks;  ///< optional: M^{fw->iw,k}, eq. 15 (B, N, H, W)
+  TensorView<T, 4> reconstruction;    ///< I^_{s->t}, eq. 12 (B, C, H, W)
+  TensorView<T, 4> valid_mask;        ///< M^_{s->t}, eq. 14 (B, 1, H, W)
+  TensorView<T, 4> inconsistency;     ///< D^diff_{s->t}, eq. 17 (B, 1, H, W)
+  TensorView<T, 4> weight;            ///< V_{s->t}, eq. 18 (B, 1, H, W)
+  TensorView<T, 4> propagated_masks;  ///< optional: M^{fw->iw,k}, eq. 13 (B, N, H, W)
 };
 
 /// Upstream gradients; undefined means zero. M^ and the propagated masks have none (rounded).
@@ -175,7 +175,7 @@ struct PixelEvaluation {
   T incons = T(0);  // Ddiff
 };
 
-/// dd(a, b) of one sample (eq. 18): a = `depth` at p_s, read with the sample's stencil when `depth`
+/// dd(a, b) of one sample (eq. 16): a = `depth` at p_s, read with the sample's stencil when `depth`
 /// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
 template <class T>
 void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
@@ -286,7 +286,7 @@ std::array<Index, 5> check_instance_reconstruction_inputs(const char* fn, const 
 
 }  // namespace detail
 
-/// Stage B of the instance-wise synthesis (eq. 12-20) for one direction s -> t; see the header.
+/// Stage B of the instance-wise synthesis (eq. 10-18) for one direction s -> t; see the header.
 template <class T>
 void instance_reconstruction(const InstanceReconstructionInputs<T>& in, const InstanceReconstructionOutputs<T>& out,
                              const Options& opt = {}) {

@@ -1,16 +1,16 @@
 // insta_dm/instance_wise_synthesis.hpp: the instance-wise view synthesis of a training sample in
-// every direction of its scheme (paper eq. 7-20, Fig. 7), holding every intermediate and workspace.
+// every direction of its scheme (paper eq. 5-18, Fig. 5), holding every intermediate and workspace.
 //
 // A sample is F frames (2: a pair; 3: t-1, t, t+1, the paper's three-frame cyclic training) and a
 // list of directions s -> t (SynthesisScheme). For direction d:
-//   stage A  warp(frames)             M^0 = background_mask(M_s, M_t) (eq. 7), then the forward warp of
-//                                     I_s, D_s, M_s with P^0_{s->t} (eq. 9, 10) and round_masks (eq. 15):
+//   stage A  warp(frames)             M^0 = background_mask(M_s, M_t) (eq. 5), then the forward warp of
+//                                     I_s, D_s, M_s with P^0_{s->t} (eq. 7, 8) and round_masks (eq. 13):
 //                                     the intermediate frame I^fw, D^fw, M^fw, which Obj-PoseNet sees;
-//   stage B  reconstruct(object_pose) instance_reconstruction (instance_synthesis.hpp, eq. 12-20) with
+//   stage B  reconstruct(object_pose) instance_reconstruction (instance_synthesis.hpp, eq. 10-18) with
 //                                     P^0_{t->s} and the object motions P^k_{t->s} (B, N, 6);
 //   backward                          both stages back to the depths, ego poses and object poses.
 // Without instances (SynthesisMode::instances false) every pixel is background and N is taken as 0;
-// with inverse object warping (forward_objects false, Table 1's "inverse" rows) stage A is the
+// with inverse object warping (forward_objects false, Table 3's "inverse" rows) stage A is the
 // identity: the "intermediate frame" is the source frame itself.
 #pragma once
 
@@ -37,13 +37,13 @@ struct WarpDirection {
 struct SynthesisScheme {
   int frames = 2;
   std::vector<WarpDirection> directions{{0, 1}, {1, 0}};
-  /// Pairs of directions whose object motions are averaged (Fig. 7: "two motions in the same
+  /// Pairs of directions whose object motions are averaged (Fig. 5: "two motions in the same
   /// direction"), where an instance is valid in both.
   std::vector<std::array<int, 2>> same_motion;
 
   /// Two frames, both directions: (0 -> 1), (1 -> 0).
   static SynthesisScheme pair() { return {}; }
-  /// The paper's three-frame cyclic training (§4.1, Fig. 7): frames 0, 1, 2 = t-1, t, t+1, target
+  /// The paper's three-frame cyclic training (§4.1, Fig. 5): frames 0, 1, 2 = t-1, t, t+1, target
   /// and references in both directions, (0 -> 1), (1 -> 0), (2 -> 1), (1 -> 2). The object motions
   /// of directions 0 and 3 (target to the earlier frame: t -> t-1 and t+1 -> t) are averaged, and so
   /// are those of 1 and 2 (t-1 -> t and t -> t+1).
@@ -77,7 +77,7 @@ struct SynthesisScheme {
   }
 };
 
-/// Which parts of the instance-wise method run (the rows of Table 1; objective.hpp's Variant).
+/// Which parts of the instance-wise method run (the rows of Table 3; objective.hpp's Variant).
 struct SynthesisMode {
   bool instances = true;        ///< instance masks used; false: every pixel is background
   bool forward_objects = true;  ///< objects through the forward-warped intermediate frame, else from I_s
@@ -127,7 +127,7 @@ struct SampleGrads {
 };
 
 /// Gradients of one direction's outputs in the pair API (undefined = zero), plus any gradient that
-/// reaches the forward-warped image through the Obj-PoseNet input (eq. 11) or the forward-warped
+/// reaches the forward-warped image through the Obj-PoseNet input (eq. 9) or the forward-warped
 /// depth (L_t).
 template <class T>
 struct SynthesisGradOutputs {
@@ -343,7 +343,7 @@ class InstanceWiseSynthesis {
 
   /// Both stages back to the depths, ego poses and object poses (every defined view overwritten).
   /// extra_warped_image / extra_warped_depth[d], where given, are gradients that reach stage A's
-  /// outputs other than through stage B (the Obj-PoseNet input, eq. 11; L_t).
+  /// outputs other than through stage B (the Obj-PoseNet input, eq. 9; L_t).
   void backward(const ReconstructionGrads<T>& g, const SampleGrads<T>& out,
                 const std::vector<TensorView<const T, 4>>& extra_warped_image = {},
                 const std::vector<TensorView<const T, 4>>& extra_warped_depth = {}) {

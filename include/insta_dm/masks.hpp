@@ -1,5 +1,5 @@
-// insta_dm/masks.hpp: instance masks around the warps: the background mask (paper eq. 7), the
-// masked inputs of the pose networks (eq. 8, 11), and rounding after warping (eq. 15).
+// insta_dm/masks.hpp: instance masks around the warps: the background mask (paper eq. 5), the
+// masked inputs of the pose networks (eq. 6, 9), and rounding after warping (eq. 13).
 // A mask pixel counts as set when its value is >= 0.5 (masks are 0/1 data, stored as float).
 #pragma once
 
@@ -12,7 +12,7 @@
 
 namespace insta_dm {
 
-/// M^0_{1,2} = (1 - U_k M^k_1) (1 - U_k M^k_2), eq. 7: 1 where no instance of either frame is.
+/// M^0_{1,2} = (1 - U_k M^k_1) (1 - U_k M^k_2), eq. 5: 1 where no instance of either frame is.
 /// masks_1 (B, N1, H, W), masks_2 (B, N2, H, W) -> background (B, 1, H, W).
 template <class T>
 void background_mask(const TensorView<const T, 4>& masks_1, const TensorView<const T, 4>& masks_2,
@@ -33,7 +33,7 @@ void background_mask(const TensorView<const T, 4>& masks_1, const TensorView<con
       }
 }
 
-/// out(b, c) = mask(b, 0) * image(b, c): the masked frames fed to Ego-PoseNet (eq. 8, with the
+/// out(b, c) = mask(b, 0) * image(b, c): the masked frames fed to Ego-PoseNet (eq. 6, with the
 /// background mask). image (B, C, H, W), mask (B, 1, H, W) -> out (B, C, H, W); out may be image.
 template <class T>
 void apply_mask(const TensorView<const T, 4>& image, const TensorView<const T, 4>& mask, const TensorView<T, 4>& out) {
@@ -49,8 +49,8 @@ void apply_mask(const TensorView<const T, 4>& image, const TensorView<const T, 4
         for (Index x = 0; x < W; ++x) out(b, c, y, x) = mask(b, 0, y, x) * image(b, c, y, x);
 }
 
-/// I^{fw,k} = M^{fw,k} (.) I^fw (the line after eq. 10): one masked image per instance, the input
-/// of Obj-PoseNet (eq. 11). image (B, C, H, W), masks (B, N, H, W) -> out (B, N, C, H, W).
+/// I^{fw,k} = M^{fw,k} (.) I^fw (the line after eq. 8): one masked image per instance, the input
+/// of Obj-PoseNet (eq. 9). image (B, C, H, W), masks (B, N, H, W) -> out (B, N, C, H, W).
 template <class T>
 void instance_images(const TensorView<const T, 4>& image, const TensorView<const T, 4>& masks,
                      const TensorView<T, 5>& out) {
@@ -89,7 +89,7 @@ void instance_images_backward(const TensorView<const T, 4>& masks, const TensorV
         }
 }
 
-/// One warped mask value back to {0, 1} (eq. 15): ceil ("round up": any coverage counts) or
+/// One warped mask value back to {0, 1} (eq. 13): ceil ("round up": any coverage counts) or
 /// torch's round (half to even: 0.5 -> 0).
 template <class T>
 T round_mask_value(T v, MaskRounding rounding) {
@@ -98,7 +98,7 @@ T round_mask_value(T v, MaskRounding rounding) {
   return rounding == MaskRounding::ceil ? ceil(v) : nearbyint(v);
 }
 
-/// A bilinear sample of a binary mask back to {0, 1} (eq. 15, stage B): clamped to [0, 1] before
+/// A bilinear sample of a binary mask back to {0, 1} (eq. 13, stage B): clamped to [0, 1] before
 /// round_mask_value. The sample is in [0, 1] in exact arithmetic but can come out 1 ulp above 1
 /// (weights summing to 1 + ulp) or below 0, which ceil would turn into 2 or -0.
 template <class T>
@@ -106,7 +106,7 @@ T round_sampled_mask(T v, MaskRounding rounding) {
   return round_mask_value(v < T(0) ? T(0) : (v > T(1) ? T(1) : v), rounding);
 }
 
-/// Rounds every value of `masks` in place (eq. 15).
+/// Rounds every value of `masks` in place (eq. 13).
 template <class T>
 void round_masks(const TensorView<T, 4>& masks, MaskRounding rounding) {
   detail::check_shape("round_masks", "masks", masks, {detail::kAny, detail::kAny, detail::kAny, detail::kAny});

@@ -34,36 +34,36 @@ enum class ForwardImageMode {
                      ///< inverse pose; valid = forward-valid * inverse-valid
 };
 
-/// Rounding of warped masks back to {0, 1} after each warp (paper eq. 15).
+/// Rounding of warped masks back to {0, 1} after each warp (paper eq. 13).
 enum class MaskRounding {
   ceil,   ///< paper: "round up" (any coverage counts)
   round,  ///< reference: `.round()` (coverage >= 0.5 counts)
 };
 
-/// Object motion model (paper eq. 11).
+/// Object motion model (paper eq. 9).
 enum class ObjectMotion {
   full,              ///< paper: 6-DoF per instance
   translation_only,  ///< reference: translation per instance, rotation = ego rotation
 };
 
-/// Photometric term of L_r (eq. 21).
+/// Photometric term of L_r (eq. 19).
 enum class PhotometricForm {
   paper,      ///< (1 - gamma) |I - I^|_1 + gamma (1 - SSIM)
   reference,  ///< 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
 };
 
-/// The background term of the valid mask M^ (eq. 16) in instance_reconstruction.
+/// The background term of the valid mask M^ (eq. 14) in instance_reconstruction.
 /// The paper handles view-exiting pixels "with M^ and D^diff": a background sample out of view
-/// reads depth 0, so D^diff = 1 and V = 0 there. Printed literally, eq. 16 still counts such a
+/// reads depth 0, so D^diff = 1 and V = 0 there. Printed literally, eq. 14 still counts such a
 /// pixel in M^, i.e. in the normalisers of L_r and L_g, and in L_g itself with D^diff = 1.
 enum class BackgroundValidity {
   in_view,  ///< default: M^0 (x) = background mask where the background sample p_s is in view
             ///< ([0, W-1] x [0, H-1], as inverse_warp's valid), else 0; both presets
             ///< (whether the released code differs here was not checked against its source)
-  mask,     ///< eq. 16 as printed: M^0 = the background mask, in view or not
+  mask,     ///< eq. 14 as printed: M^0 = the background mask, in view or not
 };
 
-/// Which pixels of the valid mask M^ (eq. 16) L_r (eq. 21) counts (losses.hpp).
+/// Which pixels of the valid mask M^ (eq. 14) L_r (eq. 19) counts (losses.hpp).
 /// The SSIM term at x reads the synthesized image on the 3x3 window around x, and a warp writes 0
 /// where its sample falls out of view, so at a valid pixel next to an invalid one the SSIM compares
 /// the target with those zeros. The paper does not say what happens there.
@@ -73,14 +73,14 @@ enum class ReconstructionSupport {
   pixel,   ///< reference: x counts when M^(x) > 0, whatever its SSIM window read
 };
 
-/// Smoothness term L_s (eq. 23).
+/// Smoothness term L_s (eq. 21).
 enum class SmoothnessForm {
   paper,      ///< sum of squared edge-aware depth gradients
   reference,  ///< mean-normalised depth, L1 gradients weighted by exp(-mean |grad I|), first
               ///< row/column zeroed, mean over H*W
 };
 
-/// How h_k, the pixel height of instance k in L_h (eq. 25), is measured from its mask.
+/// How h_k, the pixel height of instance k in L_h (eq. 23), is measured from its mask.
 enum class PixelHeight {
   rows_spanned,   ///< default: max row - min row + 1, the number of pixel rows the mask spans (an
                   ///< object whose image is L pixels tall covers L pixel centres on average)

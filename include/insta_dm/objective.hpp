@@ -1,16 +1,16 @@
 // insta_dm/objective.hpp: the training objective of paper eq. 1 over a training sample (a pair, or
-// the three-frame cyclic scheme of §4.1 and Fig. 7), with the instance-wise mini-batch of §3.3 and
+// the three-frame cyclic scheme of §4.1 and Fig. 5), with the instance-wise mini-batch of §3.3 and
 // the gradients of every depth map, ego pose, object motion and the height prior.
 //
 //   L = lambda_r L_r + lambda_g L_g + lambda_s L_s + lambda_t L_t + lambda_h L_h      (eq. 1)
 // over the directions d (s -> t) of the SynthesisScheme and its F frames, every term a mean:
-//   L_r = mean_d L_r(I_t, I^_d, W_d, M^_d)      eq. 21; W_d = V_d (eq. 20), or M^_d without L_g
-//   L_g = mean_d L_g(D^diff_d, M^_d)            eq. 22
-//   L_s = mean_f L_s(D_f, I_f)                  eq. 23
-//   L_t = mean over the valid instances of every direction of |t(P^k_{t->s}) - t_p^k|_1   eq. 24
-//   L_h = mean over the valid instances of every frame                                      eq. 25
+//   L_r = mean_d L_r(I_t, I^_d, W_d, M^_d)      eq. 19; W_d = V_d (eq. 18), or M^_d without L_g
+//   L_g = mean_d L_g(D^diff_d, M^_d)            eq. 20
+//   L_s = mean_f L_s(D_f, I_f)                  eq. 21
+//   L_t = mean over the valid instances of every direction of |t(P^k_{t->s}) - t_p^k|_1   eq. 22
+//   L_h = mean over the valid instances of every frame                                      eq. 23
 // with the forms and weights of Options (Options::paper() or Options::reference()), and the
-// configurations of Table 1 (Variant). Means, so that the weights do not depend on the scheme, the
+// configurations of Table 3 (Variant). Means, so that the weights do not depend on the scheme, the
 // image size or the number of instances (docs/conventions.md, "The training objective").
 //
 // L_t's frame: direction d warps the instance of the intermediate frame with P^k_{t->s}, which maps
@@ -21,7 +21,7 @@
 //   1. warp(sample)                   stage A; instances() lists the re-arranged instances (§3.3):
 //                                     every instance present in the target and the intermediate frame
 //                                     of every direction, one network batch;
-//   2. object_inputs(first, second)   the network's input pairs (eq. 11), in ObjectInputOrder;
+//   2. object_inputs(first, second)   the network's input pairs (eq. 9), in ObjectInputOrder;
 //   3. evaluate(motion, p_h)          the network's output (total, 6) -> P^k_{t->s} per direction
 //                                     (inverted where the pair was swapped, averaged per
 //                                     SynthesisScheme::same_motion), stage B and the terms;
@@ -46,12 +46,12 @@
 
 namespace insta_dm {
 
-/// The configurations of the paper's Table 1.
+/// The configurations of the paper's Table 3.
 enum class Variant { baseline, baseline_gc, inverse, inverse_gc, forward, full };
 
 struct VariantFlags {
   bool instances;        ///< instance masks used (background-masked Ego-PoseNet input, Obj-PoseNet)
-  bool geometric;        ///< L_g and the (1 - D^diff) factor of V (eq. 20)
+  bool geometric;        ///< L_g and the (1 - D^diff) factor of V (eq. 18)
   bool forward_objects;  ///< objects through the forward-warped intermediate frame (else from I_s)
 };
 
@@ -191,7 +191,7 @@ class Objective {
   }
   void warp(const SynthesisInputs<T>& pair) { warp(pair.sample()); }
 
-  /// Obj-PoseNet's input pairs (eq. 11), (total, C, H, W) each: the target image and the
+  /// Obj-PoseNet's input pairs (eq. 9), (total, C, H, W) each: the target image and the
   /// intermediate frame, each normalised ((I - mean) / std) and masked by its instance mask, in
   /// ObjectInputOrder.
   void object_inputs(const TensorView<T, 4>& first, const TensorView<T, 4>& second) const {
@@ -512,7 +512,7 @@ class Objective {
     return n;
   }
 
-  /// Fig. 7's regularisation, in place on a (D B, N, 6) slot tensor: the motions of two directions
+  /// Fig. 5's regularisation, in place on a (D B, N, 6) slot tensor: the motions of two directions
   /// in the same temporal direction (SynthesisScheme::same_motion) are replaced by their mean where
   /// the instance is valid in both; forward variants only. The map is symmetric: its own adjoint.
   void average_same_motion(Tensor<T, 3>& t) const {

@@ -29,13 +29,13 @@ struct Options {
   SplatRounding splat_rounding = SplatRounding::nearest;
   ForwardImageMode forward_image = ForwardImageMode::splat;
   bool detach_forward_warp = false;  ///< reference: no gradient through the forward warp
-  // Instance-wise synthesis (eq. 7-20)
+  // Instance-wise synthesis (eq. 5-18)
   MaskRounding mask_rounding = MaskRounding::ceil;
-  BackgroundValidity background_validity = BackgroundValidity::in_view;  ///< M^0 of eq. 16
+  BackgroundValidity background_validity = BackgroundValidity::in_view;  ///< M^0 of eq. 14
   ObjectMotion object_motion = ObjectMotion::full;
-  // Losses (eq. 21-25)
+  // Losses (eq. 19-23)
   PhotometricForm photometric = PhotometricForm::paper;
-  double ssim_gamma = 0.8;  ///< gamma of eq. 21 (paper form only)
+  double ssim_gamma = 0.8;  ///< gamma of eq. 19 (paper form only)
   ReconstructionSupport reconstruction_support = ReconstructionSupport::window;  ///< L_r's pixels
   SmoothnessForm smoothness = SmoothnessForm::paper;
   bool height_detach_mean_depth = true;  ///< L_h: 1/mean(D) treated as a constant (both do)

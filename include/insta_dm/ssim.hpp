@@ -1,5 +1,5 @@
 // insta_dm/ssim.hpp: the structural similarity map (Wang et al. 2004) of two image batches, as the
-// photometric term of L_r (paper eq. 21) uses it, with its analytic backward.
+// photometric term of L_r (paper eq. 19) uses it, with its analytic backward.
 //
 // Per channel and pixel, over the 3x3 window of the reflection-padded images (torch's
 // ReflectionPad2d(1): row -1 reads row 1, row H reads row H-2; likewise for columns), with box
@@ -104,7 +104,7 @@ std::array<Index, 4> check_ssim_pair(const char* fn, const char* name_x, const T
   return {B, C, H, W};
 }
 
-/// C1 and C2 must be finite and > 0 (the denominators of eq. 21 are then > 0 wherever SSIM is defined).
+/// C1 and C2 must be finite and > 0 (the denominators of eq. 19 are then > 0 wherever SSIM is defined).
 inline void check_ssim_constants(const char* fn, const SsimConstants& c) {
   check_positive_finite(fn, "constants.c1", c.c1);
   check_positive_finite(fn, "constants.c2", c.c2);

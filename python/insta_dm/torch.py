@@ -21,7 +21,7 @@ The two-stage pair-level engines have torch twins with the numpy classes' method
 is the engines' analytic backward (gradients of both depths, both ego-motions, the object motions
 and, for the objective, the height prior; the images are data there, as in the library)::
 
-    syn = idt.InstanceWiseSynthesis(preset="paper")            # eq. 7-20, both directions
+    syn = idt.InstanceWiseSynthesis(preset="paper")            # eq. 5-18, both directions
     warped = syn.warp(img_1, img_2, d_1, d_2, m_1, m_2, p_12, p_21, K)   # stage A: warped[d].warped_image
     rec = syn.reconstruct(obj_pose_0, obj_pose_1)              # stage B: rec[d].reconstruction, ...
 
@@ -30,10 +30,10 @@ and, for the objective, the height prior; the images are data there, as in the l
     terms = obj.evaluate(obj_posenet(warped), ..., height_prior)   # terms.total is differentiable
     terms.total.backward()
 
-The object poses may depend on the stage-A outputs (the Obj-PoseNet input of eq. 11): the gradient
+The object poses may depend on the stage-A outputs (the Obj-PoseNet input of eq. 9): the gradient
 reaching ``warped[d].warped_image`` (or ``.warped_depth``) is carried back through the forward warp.
 
-The training objective of the paper's three-frame cyclic scheme (Fig. 7), with the re-arranged
+The training objective of the paper's three-frame cyclic scheme (Fig. 5), with the re-arranged
 Obj-PoseNet batch (§3.3), is ``TrainingObjective``::
 
     obj = idt.TrainingObjective(variant="full", input_mean=0.45, input_std=0.225)
@@ -120,7 +120,7 @@ class InverseWarp(torch.autograd.Function):
 
 class ForwardWarp(torch.autograd.Function):
     """(image, depth, pose, K, masks or None, options) -> (warped, depth, valid, source_index
-    [, masks]); eq. 3-6 with the winners of the z-buffer held fixed in the backward. valid,
+    [, masks]); eq. 3-4 with the winners of the z-buffer held fixed in the backward. valid,
     source_index and masks have no gradient; Options.detach_forward_warp (the reference) gives none
     to depth and pose."""
 
@@ -150,7 +150,7 @@ class ForwardWarp(torch.autograd.Function):
 class InstanceReconstruction(torch.autograd.Function):
     """(source_image, source_depth, target_depth, background, ego_pose, warped_image, warped_depth,
     warped_masks, object_pose, K, options) -> (reconstruction, valid_mask, inconsistency, weight,
-    propagated_masks); eq. 12-20. valid_mask and propagated_masks (rounded) have no gradient, nor
+    propagated_masks); eq. 10-18. valid_mask and propagated_masks (rounded) have no gradient, nor
     do background, warped_masks and K."""
 
     @staticmethod
@@ -204,7 +204,7 @@ class SSIM(torch.autograd.Function):
 
 
 class PhotometricError(torch.autograd.Function):
-    """(target, synthesized, options) -> per-pixel photometric error (B, 1, H, W), eq. 21."""
+    """(target, synthesized, options) -> per-pixel photometric error (B, 1, H, W), eq. 19."""
 
     @staticmethod
     def forward(ctx, target, synthesized, options):
@@ -222,7 +222,7 @@ class PhotometricError(torch.autograd.Function):
 
 
 class ReconstructionLoss(torch.autograd.Function):
-    """(target, synthesized, weight, valid, options) -> L_r (a 0-d tensor), eq. 21."""
+    """(target, synthesized, weight, valid, options) -> L_r (a 0-d tensor), eq. 19."""
 
     @staticmethod
     def forward(ctx, target, synthesized, weight, valid, options):
@@ -242,7 +242,7 @@ class ReconstructionLoss(torch.autograd.Function):
 
 
 class DepthInconsistency(torch.autograd.Function):
-    """(depth_a, depth_b, mask or None) -> D^diff (B, 1, H, W), eq. 17-18."""
+    """(depth_a, depth_b, mask or None) -> D^diff (B, 1, H, W), eq. 15-16."""
 
     @staticmethod
     def forward(ctx, depth_a, depth_b, mask):
@@ -259,7 +259,7 @@ class DepthInconsistency(torch.autograd.Function):
 
 
 class GeometricConsistencyLoss(torch.autograd.Function):
-    """(ddiff, mask) -> L_g, eq. 22."""
+    """(ddiff, mask) -> L_g, eq. 20."""
 
     @staticmethod
     def forward(ctx, ddiff, mask):
@@ -275,7 +275,7 @@ class GeometricConsistencyLoss(torch.autograd.Function):
 
 
 class SmoothnessLoss(torch.autograd.Function):
-    """(depth, image, options) -> L_s, eq. 23 (the image is data)."""
+    """(depth, image, options) -> L_s, eq. 21 (the image is data)."""
 
     @staticmethod
     def forward(ctx, depth, image, options):
@@ -293,7 +293,7 @@ class SmoothnessLoss(torch.autograd.Function):
 
 class TranslationPriorLoss(torch.autograd.Function):
     """(translation, target_depth, target_masks, warped_depth, warped_masks, K, options) -> L_t,
-    eq. 24 (depth gradients only with translation_prior_constant=False)."""
+    eq. 22 (depth gradients only with translation_prior_constant=False)."""
 
     @staticmethod
     def forward(ctx, translation, target_depth, target_masks, warped_depth, warped_masks, K, options):
@@ -313,7 +313,7 @@ class TranslationPriorLoss(torch.autograd.Function):
 
 
 class HeightLoss(torch.autograd.Function):
-    """(depth, masks, K, height_prior (0-d tensor), options) -> L_h, eq. 25."""
+    """(depth, masks, K, height_prior (0-d tensor), options) -> L_h, eq. 23."""
 
     @staticmethod
     def forward(ctx, depth, masks, K, height_prior, options):
@@ -394,7 +394,7 @@ def height_loss(depth, masks, K, height_prior, *, preset="paper", options=None, 
 
 
 # ---------------------------------------------------------------------------------------------
-# The pair-level engines: InstanceWiseSynthesis (eq. 7-20) and Objective (eq. 1), both directions.
+# The pair-level engines: InstanceWiseSynthesis (eq. 5-18) and Objective (eq. 1), both directions.
 #
 # Each engine runs in two stages with the Obj-PoseNet in between, so each is two Functions that
 # share the engine (a fresh one per warp):
@@ -403,18 +403,18 @@ def height_loss(depth, masks, K, height_prior, *, preset="paper", options=None, 
 # Stage B takes the depths and ego-motions as inputs again, and its backward is the engine's
 # backward, which already carries stage B's gradients through the forward warp (stage A) to them.
 # Stage A's backward carries only the gradients that reach its own outputs from elsewhere (the
-# Obj-PoseNet input of eq. 11, a loss on the warped depth) through the forward warp, with the
+# Obj-PoseNet input of eq. 9, a loss on the warped depth) through the forward warp, with the
 # library's forward_warp_backward, as the engine does for them. By linearity the sum is the
 # engine's backward with all upstream gradients at once.
 
 WarpedFrame = namedtuple("WarpedFrame", "background warped_image warped_depth warped_valid warped_masks source_index")
 WarpedFrame.__doc__ = """Stage A of one direction d (source frame d+1, target frame 2-d): background mask M^0
-(eq. 7), forward-warped image I^fw (the Obj-PoseNet input), depth D^fw, valid mask, rounded masks
+(eq. 5), forward-warped image I^fw (the Obj-PoseNet input), depth D^fw, valid mask, rounded masks
 M^fw and source index (int32). Differentiable: warped_image, warped_depth."""
 
 Reconstruction = namedtuple("Reconstruction", "reconstruction valid_mask inconsistency weight propagated_masks")
-Reconstruction.__doc__ = """Stage B of one direction: I^ (eq. 14), M^ (eq. 16), D^diff (eq. 19), V (eq. 20),
-the rounded propagated masks (eq. 15). Differentiable: reconstruction, inconsistency, weight."""
+Reconstruction.__doc__ = """Stage B of one direction: I^ (eq. 12), M^ (eq. 14), D^diff (eq. 17), V (eq. 18),
+the rounded propagated masks (eq. 13). Differentiable: reconstruction, inconsistency, weight."""
 
 ObjectiveTerms = namedtuple("ObjectiveTerms", "reconstruction geometric smoothness translation height total")
 ObjectiveTerms.__doc__ = """The unweighted terms of eq. 1 and the weighted total, 0-d tensors. Only `total` is
@@ -599,7 +599,7 @@ class _PairEngine:
 
 
 class InstanceWiseSynthesis(_PairEngine):
-    """The torch twin of insta_dm.InstanceWiseSynthesis (eq. 7-20, both directions; direction d
+    """The torch twin of insta_dm.InstanceWiseSynthesis (eq. 5-18, both directions; direction d
     synthesises frame 2-d from frame d+1): warp(...) then reconstruct(object_pose_0,
     object_pose_1), differentiable with respect to depth_1, depth_2, ego_pose_12, ego_pose_21 and
     the object poses (the engine's analytic backward; images, masks and K are data). Takes
@@ -653,7 +653,7 @@ def objective(image_1, image_2, depth_1, depth_2, masks_1, masks_2, ego_pose_12,
 
 # ---------------------------------------------------------------------------------------------
 # The training objective over a sample scheme (insta_dm.TrainingObjective: the three-frame cyclic
-# scheme of Fig. 7 by default), with the re-arranged Obj-PoseNet batch of §3.3.
+# scheme of Fig. 5 by default), with the re-arranged Obj-PoseNet batch of §3.3.
 #
 # Two Functions share one numpy engine per warp (a _Pair of the engine and its frames):
 #   TrainingObjectInputs   (depths, ego poses) -> Obj-PoseNet's input pairs (first, second); its
@@ -669,7 +669,7 @@ TrainingTerms.__doc__ = """The unweighted terms of eq. 1 (means, docs/convention
 
 
 class TrainingObjectInputs(torch.autograd.Function):
-    """(sample, F, D, *depths, *ego_poses) -> (first, second), Obj-PoseNet's input pairs (eq. 11) of
+    """(sample, F, D, *depths, *ego_poses) -> (first, second), Obj-PoseNet's input pairs (eq. 9) of
     the re-arranged instances; gradients to the depths and ego poses through stage A."""
 
     @staticmethod
@@ -723,7 +723,7 @@ class TrainingEvaluate(torch.autograd.Function):
 
 class TrainingObjective:
     """The torch twin of insta_dm.TrainingObjective (eq. 1 over the three-frame cyclic scheme of
-    Fig. 7 by default, with the re-arranged Obj-PoseNet batch of §3.3)::
+    Fig. 5 by default, with the re-arranged Obj-PoseNet batch of §3.3)::
 
         obj = idt.TrainingObjective(variant="full", input_mean=0.45, input_std=0.225)
         first, second = obj.warp(images, depths, masks, ego_poses, K)   # lists per frame / direction

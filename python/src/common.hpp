@@ -60,11 +60,11 @@ using namespace py::literals;
 
 void bind_options(py::module_& m);    // options.cpp: Options, options(), threads
 void bind_geometry(py::module_& m);   // geometry.cpp: poses, rotations, intrinsics
-void bind_warp(py::module_& m);       // warp.cpp: inverse and forward warp (eq. 2-6)
+void bind_warp(py::module_& m);       // warp.cpp: inverse and forward warp (eq. 2-4)
 void bind_synthesis(py::module_& m);  // synthesis.cpp: masks, instance-wise reconstruction, InstanceBatch
 void bind_objective(py::module_& m);  // objective.cpp: InstanceWiseSynthesis, Objective
 void bind_training_objective(py::module_& m);  // training_objective.cpp: TrainingObjective
-void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 21-25)
+void bind_losses(py::module_& m);     // losses.cpp: SSIM and the loss terms (eq. 19-23)
 void bind_eval(py::module_& m);       // eval.cpp: the submodule evaluation (depth metrics, odometry)
 void bind_tracking(py::module_& m);   // tracking.cpp: auto-annotation, RLE, MOTS measures (submodule)
 

@@ -1,4 +1,4 @@
-// python/src/losses.cpp: SSIM and the loss terms of eq. 21-25, each with its analytic backward.
+// python/src/losses.cpp: SSIM and the loss terms of eq. 19-23, each with its analytic backward.
 #include <insta_dm/losses.hpp>
 #include <insta_dm/ssim.hpp>
 
@@ -26,7 +26,7 @@ SsimConstants ssim_constants(double c1, double c2) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// SSIM and the photometric error (eq. 21)
+// SSIM and the photometric error (eq. 19)
 
 py::array ssim_py(py::object x, py::object y, double c1, double c2) {
   const Arrays arrays("ssim", In<4>{"x", x, kBCHW}, In<4>{"y", y, kBCHW});
@@ -81,7 +81,7 @@ py::tuple photometric_error_backward_py(py::object target, py::object synthesize
 }
 
 // ---------------------------------------------------------------------------------------------
-// L_r (eq. 21)
+// L_r (eq. 19)
 
 /// The arguments of reconstruction_loss (ReconstructionInputs).
 Arrays<In<4>, In<4>, In<4>, In<4>> reconstruction_loss_arrays(const char* fn, py::object target,
@@ -127,7 +127,7 @@ py::tuple reconstruction_loss_backward_py(py::object target, py::object synthesi
 }
 
 // ---------------------------------------------------------------------------------------------
-// D^diff (eq. 17-18) and L_g (eq. 22)
+// D^diff (eq. 15-16) and L_g (eq. 20)
 
 py::array depth_inconsistency_py(py::object depth_a, py::object depth_b, py::object mask) {
   const Arrays arrays("depth_inconsistency", In<4>{"depth_a", depth_a, kB1HW}, In<4>{"depth_b", depth_b, kB1HW},
@@ -175,7 +175,7 @@ py::array geometric_consistency_loss_backward_py(py::object ddiff, py::object ma
 }
 
 // ---------------------------------------------------------------------------------------------
-// L_s (eq. 23)
+// L_s (eq. 21)
 
 double smoothness_loss_py(py::object depth, py::object image, const std::string& preset, py::object options,
                           py::kwargs kw) {
@@ -201,7 +201,7 @@ py::array smoothness_loss_backward_py(py::object depth, py::object image, double
 }
 
 // ---------------------------------------------------------------------------------------------
-// L_t (eq. 24)
+// L_t (eq. 22)
 
 /// The arguments of translation_prior_loss (TranslationPriorInputs; K broadcast over target_depth's batch).
 Arrays<In<3>, In<4>, In<4>, In<4>, In<4>, Intrinsics> translation_prior_arrays(
@@ -260,7 +260,7 @@ py::tuple translation_prior_loss_backward_py(py::object translation, py::object 
 }
 
 // ---------------------------------------------------------------------------------------------
-// L_h (eq. 25)
+// L_h (eq. 23)
 
 /// The arguments of height_loss (HeightLossInputs but the prior).
 Arrays<In<4>, In<4>, Intrinsics> height_loss_arrays(const char* fn, py::object depth, py::object masks,
@@ -312,33 +312,33 @@ void bind_losses(py::module_& m) {
         "needs_y"_a = true, "c1"_a = c1, "c2"_a = c2, "-> (grad_x, grad_y).");
   m.def("photometric_error", &photometric_error_py, "target"_a, "synthesized"_a, py::kw_only(), "preset"_a = "paper",
         "options"_a = py::none(),
-        "Per-pixel photometric error of eq. 21 (B, 1, H, W); options photometric, ssim_gamma.");
+        "Per-pixel photometric error of eq. 19 (B, 1, H, W); options photometric, ssim_gamma.");
   m.def("photometric_error_backward", &photometric_error_backward_py, "target"_a, "synthesized"_a, "grad_out"_a,
         py::kw_only(), "needs_target"_a = true, "needs_synthesized"_a = true, "preset"_a = "paper",
         "options"_a = py::none(), "-> (grad_target, grad_synthesized).");
   m.def("reconstruction_loss", &reconstruction_loss_py, "target"_a, "synthesized"_a, "weight"_a, "valid"_a,
         py::kw_only(), "details"_a = false, "preset"_a = "paper", "options"_a = py::none(),
-        "L_r of eq. 21: sum(V pe) / sum(M) (0 when sum(M) <= 0). details=True: (loss, {'photometric_map'}).");
+        "L_r of eq. 19: sum(V pe) / sum(M) (0 when sum(M) <= 0). details=True: (loss, {'photometric_map'}).");
   m.def("reconstruction_loss_backward", &reconstruction_loss_backward_py, "target"_a, "synthesized"_a, "weight"_a,
         "valid"_a, "grad_loss"_a = 1.0, py::kw_only(), "needs_target"_a = true, "needs_synthesized"_a = true,
         "needs_weight"_a = true, "preset"_a = "paper", "options"_a = py::none(),
         "-> (grad_target, grad_synthesized, grad_weight).");
   m.def("depth_inconsistency", &depth_inconsistency_py, "depth_a"_a, "depth_b"_a, "mask"_a = py::none(),
-        "D^diff of eq. 17-18: M clamp(|Da - Db| / (Da + Db), 0, 1), (B, 1, H, W).");
+        "D^diff of eq. 15-16: M clamp(|Da - Db| / (Da + Db), 0, 1), (B, 1, H, W).");
   m.def("depth_inconsistency_backward", &depth_inconsistency_backward_py, "depth_a"_a, "depth_b"_a, "grad_out"_a,
         "mask"_a = py::none(), py::kw_only(), "needs_a"_a = true, "needs_b"_a = true, "-> (grad_a, grad_b).");
   m.def("geometric_consistency_loss", &geometric_consistency_loss_py, "ddiff"_a, "mask"_a,
-        "L_g of eq. 22: sum(M D^diff) / sum(M).");
+        "L_g of eq. 20: sum(M D^diff) / sum(M).");
   m.def("geometric_consistency_loss_backward", &geometric_consistency_loss_backward_py, "ddiff"_a, "mask"_a,
         "grad_loss"_a = 1.0, "-> grad_ddiff.");
   m.def("smoothness_loss", &smoothness_loss_py, "depth"_a, "image"_a, py::kw_only(), "preset"_a = "paper",
-        "options"_a = py::none(), "L_s of eq. 23 (option smoothness='paper'|'reference').");
+        "options"_a = py::none(), "L_s of eq. 21 (option smoothness='paper'|'reference').");
   m.def("smoothness_loss_backward", &smoothness_loss_backward_py, "depth"_a, "image"_a, "grad_loss"_a = 1.0,
         py::kw_only(), "preset"_a = "paper", "options"_a = py::none(), "-> grad_depth.");
   m.def("translation_prior_loss", &translation_prior_loss_py, "translation"_a, "target_depth"_a, "target_masks"_a,
         "warped_depth"_a, "warped_masks"_a, "K"_a, py::kw_only(), "details"_a = false, "preset"_a = "paper",
         "options"_a = py::none(),
-        "L_t of eq. 24, summed over the batch. details=True: (loss, {'prior', 'valid'}).");
+        "L_t of eq. 22, summed over the batch. details=True: (loss, {'prior', 'valid'}).");
   m.def("translation_prior_loss_backward", &translation_prior_loss_backward_py, "translation"_a, "target_depth"_a,
         "target_masks"_a, "warped_depth"_a, "warped_masks"_a, "K"_a, "grad_loss"_a = 1.0, py::kw_only(),
         "needs_translation"_a = true, "needs_target_depth"_a = true, "needs_warped_depth"_a = true,
@@ -346,7 +346,7 @@ void bind_losses(py::module_& m) {
         "-> (grad_translation, grad_target_depth, grad_warped_depth); option translation_prior_constant.");
   m.def("height_loss", &height_loss_py, "depth"_a, "masks"_a, "K"_a, "height_prior"_a, py::kw_only(),
         "details"_a = false, "preset"_a = "paper", "options"_a = py::none(),
-        "L_h of eq. 25 (per-instance form), mean over valid instances. Options pixel_height 'rows_spanned' "
+        "L_h of eq. 23 (per-instance form), mean over valid instances. Options pixel_height 'rows_spanned' "
         "(paper) | 'max_minus_min' (reference), height_detach_mean_depth. details=True: (loss, {'valid', "
         "'pixel_height'}).");
   m.def("height_loss_backward", &height_loss_backward_py, "depth"_a, "masks"_a, "K"_a, "height_prior"_a,

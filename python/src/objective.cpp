@@ -241,7 +241,7 @@ void bind_objective(py::module_& m) {
       "(the Obj-PoseNet input), warped_depth, warped_valid, warped_masks, source_index, and after stage B "
       "reconstruction, valid_mask, inconsistency, weight, propagated_masks.";
   py::class_<PySynthesis>(m, "InstanceWiseSynthesis",
-                          "The instance-wise synthesis of a pair in both directions (eq. 7-20): warp(), then "
+                          "The instance-wise synthesis of a pair in both directions (eq. 5-18): warp(), then "
                           "reconstruct(object_pose_0, object_pose_1), then backward(...). Direction d "
                           "synthesises frame 1 - d from frame d (0: 1 -> 2, 1: 2 -> 1).")
       .def(py::init<const std::string&, py::object, py::kwargs>(), "preset"_a = "paper", "options"_a = py::none())
@@ -275,7 +275,7 @@ void bind_objective(py::module_& m) {
       .def("backward", &PyObjective::backward, "grad_total"_a = 1.0, "extra_warped_image"_a = py::none(),
            "-> (grad_depth_1, grad_depth_2, grad_ego_pose_12, grad_ego_pose_21, grad_object_pose_0, "
            "grad_object_pose_1, grad_height_prior). extra_warped_image: an optional pair of gradients reaching "
-           "the forward-warped images through the Obj-PoseNet input (eq. 11).");
+           "the forward-warped images through the Obj-PoseNet input (eq. 9).");
 }
 
 }  // namespace insta_dm::python

@@ -1,5 +1,5 @@
-// python/src/synthesis.cpp: the pieces of the instance-wise synthesis: masks (eq. 7, 8, 11, 15),
-// the instance-wise reconstruction (eq. 12-20) with its backward, and the instance mini-batch
+// python/src/synthesis.cpp: the pieces of the instance-wise synthesis: masks (eq. 5, 6, 9, 13),
+// the instance-wise reconstruction (eq. 10-18) with its backward, and the instance mini-batch
 // re-arrangement (§3.3).
 #include <insta_dm/instance_batch.hpp>
 #include <insta_dm/instance_synthesis.hpp>
@@ -11,7 +11,7 @@ namespace insta_dm::python {
 namespace {
 
 // ---------------------------------------------------------------------------------------------
-// Masks (eq. 7, 8, 11, 15)
+// Masks (eq. 5, 6, 9, 13)
 
 py::array background_mask_py(py::object masks_1, py::object masks_2) {
   const Arrays arrays("background_mask", In<4>{"masks_1", masks_1, kBNHW}, In<4>{"masks_2", masks_2, kBNHW});
@@ -70,7 +70,7 @@ py::array round_masks_py(py::object masks, py::object rounding, bool inplace, co
 }
 
 // ---------------------------------------------------------------------------------------------
-// Instance-wise reconstruction (eq. 12-20)
+// Instance-wise reconstruction (eq. 10-18)
 
 template <class T>
 InstanceReconstructionWorkspace& reconstruction_workspace() {
@@ -233,22 +233,22 @@ py::array scatter_instances_py(const InstanceBatch& ib, py::object src) {
 void bind_synthesis(py::module_& m) {
   // Masks
   m.def("background_mask", &background_mask_py, "masks_1"_a, "masks_2"_a,
-        "M^0 = (1 - U_k M^k_1)(1 - U_k M^k_2), eq. 7: (B, N1, H, W), (B, N2, H, W) -> (B, 1, H, W).");
-  m.def("apply_mask", &apply_mask_py, "image"_a, "mask"_a, "mask (B, 1, H, W) * image (B, C, H, W), eq. 8.");
+        "M^0 = (1 - U_k M^k_1)(1 - U_k M^k_2), eq. 5: (B, N1, H, W), (B, N2, H, W) -> (B, 1, H, W).");
+  m.def("apply_mask", &apply_mask_py, "image"_a, "mask"_a, "mask (B, 1, H, W) * image (B, C, H, W), eq. 6.");
   m.def("instance_images", &instance_images_py, "image"_a, "masks"_a,
-        "M^k * I per instance (eq. 11 inputs): (B, C, H, W), (B, N, H, W) -> (B, N, C, H, W).");
+        "M^k * I per instance (eq. 9 inputs): (B, C, H, W), (B, N, H, W) -> (B, N, C, H, W).");
   m.def("instance_images_backward", &instance_images_backward_py, "masks"_a, "grad_out"_a,
         "sum_k M^k * grad_out_k -> (B, C, H, W).");
   m.def("round_masks", &round_masks_py, "masks"_a, "rounding"_a = py::none(), py::kw_only(), "inplace"_a = false,
         "preset"_a = "paper", "options"_a = py::none(),
-        "Warped masks back to {0, 1} (eq. 15): 'ceil' (paper) or 'round' (reference, half to even). "
+        "Warped masks back to {0, 1} (eq. 13): 'ceil' (paper) or 'round' (reference, half to even). "
         "Returns a rounded copy, or rounds `masks` in place with inplace=True.");
 
   // Instance-wise reconstruction
   m.def("instance_reconstruction", &instance_reconstruction_py, "source_image"_a, "source_depth"_a,
         "target_depth"_a, "background"_a, "ego_pose"_a, "warped_image"_a, "warped_depth"_a, "warped_masks"_a,
         "object_pose"_a, "K"_a, py::kw_only(), "preset"_a = "paper", "options"_a = py::none(),
-        "Stage B of the instance-wise synthesis, eq. 12-20 -> (reconstruction, valid_mask, inconsistency, weight, "
+        "Stage B of the instance-wise synthesis, eq. 10-18 -> (reconstruction, valid_mask, inconsistency, weight, "
         "propagated_masks). ego_pose = P^0_{t->s} (B, 6), object_pose = P^k_{t->s} (B, N, 6).");
   m.def("instance_reconstruction_backward", &instance_reconstruction_backward_py, "source_image"_a,
         "source_depth"_a, "target_depth"_a, "background"_a, "ego_pose"_a, "warped_image"_a, "warped_depth"_a,

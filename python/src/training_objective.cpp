@@ -134,7 +134,7 @@ class PyTrainingObjective {
     });
   }
 
-  /// Obj-PoseNet's input pairs (eq. 11) -> (first, second), (total, C, H, W) each.
+  /// Obj-PoseNet's input pairs (eq. 9) -> (first, second), (total, C, H, W) each.
   py::tuple object_inputs() {
     require_warp("TrainingObjective.object_inputs");
     return dispatch(dtype_, [&](auto tag) {
@@ -294,16 +294,16 @@ class PyTrainingObjective {
 void bind_training_objective(py::module_& m) {
   py::class_<PyTrainingObjective>(m, "TrainingObjective", R"doc(
 The training objective of eq. 1 over a training sample, with the re-arranged Obj-PoseNet batch of
-§3.3 (objective.hpp): by default the paper's three-frame cyclic scheme (Fig. 7: frames t-1, t, t+1,
+§3.3 (objective.hpp): by default the paper's three-frame cyclic scheme (Fig. 5: frames t-1, t, t+1,
 directions (0 -> 1), (1 -> 0), (2 -> 1), (1 -> 2)), the full method, pairs in temporal order.
 
     obj = insta_dm.TrainingObjective(variant="full")
     obj.warp(images, depths, masks, ego_poses, K)   # stage A; ego_poses[d] = P^0_{t->s} of direction d
-    first, second = obj.object_inputs()             # Obj-PoseNet's input pairs (eq. 11)
+    first, second = obj.object_inputs()             # Obj-PoseNet's input pairs (eq. 9)
     terms = obj.evaluate(motion, p_h)               # the network's outputs (total, 6); the five terms
     g_depths, g_egos, g_motion, g_ph = obj.backward(1.0, grad_first, grad_second)
 
-Every term is a mean (docs/conventions.md, "The training objective"). variant: one of Table 1's
+Every term is a mean (docs/conventions.md, "The training objective"). variant: one of Table 3's
 baseline, baseline+gc, inverse, inverse+gc, forward, full; scheme: three_frame or pair;
 object_order: earlier_first or target_first; input_mean / input_std: the networks' image
 normalisation in object_inputs. preset= / options= / keyword overrides as elsewhere.)doc")

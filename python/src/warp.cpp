@@ -1,4 +1,4 @@
-// python/src/warp.cpp: the inverse warp (eq. 2) and the forward warp (eq. 3-6), with their
+// python/src/warp.cpp: the inverse warp (eq. 2) and the forward warp (eq. 3-4), with their
 // analytic backward.
 #include <insta_dm/forward_warp.hpp>
 #include <insta_dm/inverse_warp.hpp>
@@ -83,7 +83,7 @@ py::tuple inverse_warp_backward_py(py::object image, py::object depth, py::objec
 }
 
 // ---------------------------------------------------------------------------------------------
-// Forward warp (eq. 3-6)
+// Forward warp (eq. 3-4)
 
 /// The arguments of forward_warp (ForwardWarpInputs), then those of a backward.
 template <class... G>
@@ -174,7 +174,7 @@ void bind_warp(py::module_& m) {
   // Forward warp
   m.def("forward_warp", &forward_warp_py, "image"_a, "depth"_a, "pose"_a, "K"_a, "alpha"_a = py::none(),
         "masks"_a = py::none(), py::kw_only(), "preset"_a = "paper", "options"_a = py::none(),
-        "Forward warp, eq. 3-6: image (B, C, H, W) and depth (B, 1, H, W) of the source, pose = P_{s->t} (B, 6), "
+        "Forward warp, eq. 3-4: image (B, C, H, W) and depth (B, 1, H, W) of the source, pose = P_{s->t} (B, 6), "
         "K, alpha the depth upsampling (default: the preset's), masks (B, N, H, W) optional. Returns "
         "(warped, depth, valid, source_index[, masks]); source_index (int32) is what the backward needs. "
         "Options: splat_rounding, forward_image, intrinsics, min_depth, padding (inverse_resample mode).");

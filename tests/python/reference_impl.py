@@ -123,7 +123,7 @@ def distance_to_integer(x):
 
 
 # ---------------------------------------------------------------------------------------------
-# Forward warp (eq. 3-6)
+# Forward warp (eq. 3-4)
 
 
 def _ambiguity(u, v, keep, boundary, key, best, target, is_best, opt, H, W, eps, key_eps):
@@ -150,7 +150,7 @@ def _ambiguity(u, v, keep, boundary, key, best, target, is_best, opt, H, W, eps,
 
 
 def forward_warp(image, depth, pose, K, masks=None, opt=None, eps=None, ambiguity=True):
-    """Paper eq. 3-6: the source depth is upsampled by alpha (nearest), K with it (eq. 4); every
+    """Paper eq. 3-4: the source depth is upsampled by alpha (nearest), K with it (eq. 4); every
     sub-pixel is back-projected, moved by P_{s->t}, projected with K and splatted to an integer
     pixel (nearest: floor(u + 1/2); truncate: toward zero, as `.long()`); points with Z <= min_depth
     or outside the view are dropped; the nearest surface wins (largest float32 1/Z, ties to the
@@ -224,22 +224,22 @@ def forward_warp(image, depth, pose, K, masks=None, opt=None, eps=None, ambiguit
 
 
 # ---------------------------------------------------------------------------------------------
-# Masks (eq. 7, 15) and instance-wise reconstruction (eq. 12-20)
+# Masks (eq. 5, 13) and instance-wise reconstruction (eq. 10-18)
 
 
 def background_mask(m1, m2):
-    """Eq. 7: 1 where no instance of either frame is (a mask pixel counts when >= 0.5)."""
+    """Eq. 5: 1 where no instance of either frame is (a mask pixel counts when >= 0.5)."""
     anyk = torch.cat([m1, m2], 1) >= 0.5
     return (~anyk.any(1, keepdim=True)).to(m1.dtype)
 
 
 def round_mask(x, rounding):
-    """Eq. 15: "round up" (ceil) or torch.round (half to even)."""
+    """Eq. 13: "round up" (ceil) or torch.round (half to even)."""
     return torch.ceil(x) if rounding == "ceil" else torch.round(x)
 
 
 def dd(a, b):
-    """|a - b| / (a + b) of eq. 17-18; 1 (no gradient) where a + b <= 0."""
+    """|a - b| / (a + b) of eq. 15-16; 1 (no gradient) where a + b <= 0."""
     s = a + b
     pos = s > 0
     return torch.where(pos, (a - b).abs() / torch.where(pos, s, torch.ones_like(s)), torch.ones_like(s))
@@ -247,7 +247,7 @@ def dd(a, b):
 
 def instance_reconstruction(source_image, source_depth, target_depth, background, ego_pose, warped_image,
                             warped_depth, warped_masks, object_pose, K, opt):
-    """Eq. 12-20 for one direction s -> t. Returns (reconstruction, valid_mask, inconsistency, weight,
+    """Eq. 10-18 for one direction s -> t. Returns (reconstruction, valid_mask, inconsistency, weight,
     propagated_masks, coords) with coords the list of (u, v) sample points (background, then each
     instance) for the tests' stability masks."""
     B, C, H, W = source_image.shape
@@ -282,7 +282,7 @@ def instance_reconstruction(source_image, source_depth, target_depth, background
 
 
 # ---------------------------------------------------------------------------------------------
-# SSIM and the loss terms (eq. 21-25)
+# SSIM and the loss terms (eq. 19-23)
 
 
 def ssim(x, y, c1=0.01 ** 2, c2=0.03 ** 2):
@@ -297,7 +297,7 @@ def ssim(x, y, c1=0.01 ** 2, c2=0.03 ** 2):
 
 
 def photometric_error(target, synthesized, opt):
-    """Eq. 21's per-pixel term, mean over channels: paper (1 - g) |I - I^| + g (1 - SSIM);
+    """Eq. 19's per-pixel term, mean over channels: paper (1 - g) |I - I^| + g (1 - SSIM);
     reference 0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)."""
     s = ssim(target, synthesized)
     l1 = (target - synthesized).abs()
@@ -315,7 +315,7 @@ def masked_mean(value, weight, norm):
 
 
 def reconstruction_loss(target, synthesized, weight, valid, opt):
-    """L_r = sum(E V pe) / sum(E M), eq. 21 (0 for an empty mask). E = 1, except with the window
+    """L_r = sum(E V pe) / sum(E M), eq. 19 (0 for an empty mask). E = 1, except with the window
     support and an SSIM term in pe: E(x) = 1 when M > 0 on the 3x3 window of x inside the image."""
     uses_ssim = opt["photometric"] == "reference" or opt["ssim_gamma"] > 0
     if opt["reconstruction_support"] == "window" and uses_ssim:
@@ -326,7 +326,7 @@ def reconstruction_loss(target, synthesized, weight, valid, opt):
 
 
 def depth_inconsistency(a, b, mask=None):
-    """D^diff = M clamp(|a - b| / (a + b), 0, 1), eq. 17-18."""
+    """D^diff = M clamp(|a - b| / (a + b), 0, 1), eq. 15-16."""
     q = ((a - b).abs() / (a + b)).clamp(0, 1)
     if mask is None:
         return q
@@ -334,12 +334,12 @@ def depth_inconsistency(a, b, mask=None):
 
 
 def geometric_consistency_loss(ddiff, mask):
-    """L_g = sum(M D^diff) / sum(M), eq. 22."""
+    """L_g = sum(M D^diff) / sum(M), eq. 20."""
     return masked_mean(ddiff, mask, mask)
 
 
 def smoothness_loss(depth, image, opt):
-    """L_s, eq. 23, with edge weights exp(-mean_c |grad I|) and backward differences (first row /
+    """L_s, eq. 21, with edge weights exp(-mean_c |grad I|) and backward differences (first row /
     column without a term), as a mean over B H W: paper sum of squares of w grad D; reference
     sum of w |grad D'|, D' = D / (mean D + 1e-7) per image."""
     B, _, H, W = depth.shape
@@ -362,7 +362,7 @@ def backproject(depth, K):
 
 
 def translation_prior_loss(translation, target_depth, target_masks, warped_depth, warped_masks, K, opt):
-    """L_t, eq. 24: sum over valid instances of |t^k - t_p^k|_1, t_p^k = mean over M_fw^k of X_fw -
+    """L_t, eq. 22: sum over valid instances of |t^k - t_p^k|_1, t_p^k = mean over M_fw^k of X_fw -
     mean over M_t^k of X_t (mask-weighted means of back-projected points): the mean motion of the
     object's points from the target to the warped frame, the orientation of P^k_{t->s}."""
     B, N = translation.shape[:2]
@@ -387,7 +387,7 @@ def translation_prior_count(target_masks, warped_masks):
 
 
 def height_loss(depth, masks, K, height_prior, opt, with_count=False):
-    """L_h, eq. 25 in the reference's per-instance form: mean over valid instances of
+    """L_h, eq. 23 in the reference's per-instance form: mean over valid instances of
     |D_obj^k - f_y p_h / h_k| / mean(D_b); h_k from the rows the mask spans (max row - min row,
     + 1 unless opt["pixel_height"] is the reference's "max_minus_min")."""
     pixel_height = opt["pixel_height"]

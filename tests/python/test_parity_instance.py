@@ -1,4 +1,4 @@
-"""Parity of the instance-wise parts (eq. 7-20): masks, instance images, the instance-wise
+"""Parity of the instance-wise parts (eq. 5-18): masks, instance images, the instance-wise
 reconstruction with its backward, and the whole two-direction synthesis (InstanceWiseSynthesis),
 against the plain PyTorch implementation, float32 and float64, both presets."""
 import numpy as np
@@ -144,7 +144,7 @@ def synthesis_scene(seed, dtype, B=2, C=3, N=2, H=18, W=26):
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("preset", PRESETS)
 def test_instance_wise_synthesis(dtype, preset):
-    """The whole pipeline of a pair (eq. 7-20, both directions) against the composition of the
+    """The whole pipeline of a pair (eq. 5-18, both directions) against the composition of the
     reference's forward warp, mask rounding and instance reconstruction, with gradients to both
     depths, both ego-motions and the object motions."""
     opt = options(preset, detach=False)  # gradients through the forward warp too

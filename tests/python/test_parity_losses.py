@@ -1,4 +1,4 @@
-"""Parity of SSIM, the photometric error and the five loss terms (eq. 21-25) with the plain PyTorch
+"""Parity of SSIM, the photometric error and the five loss terms (eq. 19-23) with the plain PyTorch
 implementation, outputs and gradients, float32 and float64, paper and reference forms."""
 import numpy as np
 import pytest

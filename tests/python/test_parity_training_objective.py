@@ -1,10 +1,10 @@
-"""Parity of the training objective over the paper's three-frame cyclic scheme (Fig. 7,
+"""Parity of the training objective over the paper's three-frame cyclic scheme (Fig. 5,
 insta_dm.TrainingObjective, objective.hpp) with its composition from the plain PyTorch
 implementation: the four directions' forward warps, the re-arranged Obj-PoseNet batch (instances
 present in the target and the intermediate frame; pairs in temporal order, the swapped ones'
 outputs inverted; same-direction motions averaged), stage B and the five terms as means. Values
 of every term, the Obj-PoseNet inputs, and the gradients of the three depths, the four ego poses,
-the network's object motions and the height prior (torch autograd vs the library), for Table 1's
+the network's object motions and the height prior (torch autograd vs the library), for Table 3's
 configurations."""
 import numpy as np
 import pytest

@@ -1,5 +1,5 @@
 """Parity of the geometry bindings with the plain PyTorch implementation (reference_impl.py):
-poses, intrinsics, inverse warping (eq. 2) and forward warping (eq. 3-6), outputs and gradients
+poses, intrinsics, inverse warping (eq. 2) and forward warping (eq. 3-4), outputs and gradients
 (the library's analytic backward vs torch autograd), float32 and float64, both presets."""
 import numpy as np
 import pytest
@@ -144,7 +144,7 @@ def test_inverse_warp_fronto_parallel_plane(dtype, preset):
 
 
 # ---------------------------------------------------------------------------------------------
-# Forward warp (eq. 3-6)
+# Forward warp (eq. 3-4)
 
 
 def forward_case(dtype, seed, B=2, C=3, H=20, W=28, N=2, t=0.08, r=0.02):

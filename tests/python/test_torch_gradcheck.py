@@ -236,7 +236,7 @@ def test_float32_training_step():
 
 
 # ---------------------------------------------------------------------------------------------
-# The pair-level engines: InstanceWiseSynthesis (eq. 7-20) and Objective (eq. 1), both directions.
+# The pair-level engines: InstanceWiseSynthesis (eq. 5-18) and Objective (eq. 1), both directions.
 
 from test_parity_instance import synthesis_scene  # noqa: E402
 
@@ -254,7 +254,7 @@ MARGIN_PX, MARGIN_KEY, MARGIN_MASK = 1e-4, 1e-5, 1e-4
 
 def pair_posenet(B, N, C, H, W, seed=0):
     """A fixed linear 'Obj-PoseNet' of each direction: (warped_image, warped_depth) -> a (B, N, 6)
-    offset of the object poses, O(0.01), so that gradients reach the forward-warped frames (eq. 11)."""
+    offset of the object poses, O(0.01), so that gradients reach the forward-warped frames (eq. 9)."""
     g = torch.Generator().manual_seed(seed)
     A = [torch.randn(N, 6, C, H, W, generator=g, dtype=D) / (C * H * W) ** 0.5 for _ in range(2)]
     Bd = [torch.randn(N, 6, H, W, generator=g, dtype=D) / (H * W) ** 0.5 for _ in range(2)]

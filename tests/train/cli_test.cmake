@@ -96,7 +96,7 @@ expect_message("pose-order" "a bad --pose-order")
 run(2 ${TRAIN} train ${common} --eval-every -1 --out ${WORK}/bad)
 expect_message("--eval-every must be >= 0, got -1" "a bad --eval-every")
 
-# The Table 1 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
+# The Table 3 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
 foreach(f ablation.json ablation.txt baseline/eval.json full/eval.json full/log.csv)
   expect_file(${WORK}/abl/${f})

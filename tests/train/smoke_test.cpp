@@ -262,7 +262,7 @@ TEST_CASE("a NaN loss stops the run and keeps the last good checkpoint", "[smoke
   CHECK(again.log[0].loss == r.log[4].loss);
 }
 
-TEST_CASE("every variant of Table 1 runs a step", "[smoke]") {
+TEST_CASE("every variant of Table 3 runs a step", "[smoke]") {
   for (Variant v : all_variants()) {
     TrainConfig c = tiny_config(std::string("variant_") + name_of(v));
     c.variant = v;

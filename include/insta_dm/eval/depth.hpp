@@ -1,5 +1,5 @@
 // insta_dm/eval/depth.hpp: single-view depth metrics, the Eigen et al. protocol of the paper's
-// Tables 1 and 2 as SfMLearner's kitti_eval/eval_depth.py computes them (the protocol the paper
+// Tables 3 and 4 as SfMLearner's kitti_eval/eval_depth.py computes them (the protocol the paper
 // follows, §4.4 "Test setup"), with every choice an option (DepthEvalOptions).
 //
 // Per image (H, W) of predicted and ground-truth depth Z in metres:
@@ -34,7 +34,7 @@
 
 namespace insta_dm::eval {
 
-/// The seven metrics of the paper's Table 2 over one subset of pixels.
+/// The seven metrics of the paper's Table 4 over one subset of pixels.
 struct DepthMetrics {
   double abs_rel = 0, sq_rel = 0, rmse = 0, rmse_log = 0, a1 = 0, a2 = 0, a3 = 0;
   std::int64_t images = 0;  ///< images that had pixels of this subset

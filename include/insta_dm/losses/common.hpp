@@ -1,5 +1,5 @@
-// insta_dm/losses/common.hpp: what the loss terms of losses/ (paper §3.3, eqs. 21-25) share: the
-// workspace, the masked mean of eqs. 21-22 and the row sums every reduction runs through.
+// insta_dm/losses/common.hpp: what the loss terms of losses/ (paper §3.3, eqs. 19-23) share: the
+// workspace, the masked mean of eqs. 19-20 and the row sums every reduction runs through.
 //
 // Normalisations (the paper writes plain sums over pixels; the released code's are listed in
 // docs/conventions.md, "Paper vs released code"):
@@ -132,7 +132,7 @@ struct MaskedRowSums {
   }
 };
 
-/// The masked mean of eqs. 21-22 over a batch of B images of H rows: sum w v / sum m, with the
+/// The masked mean of eqs. 19-20 over a batch of B images of H rows: sum w v / sum m, with the
 /// per-row sums of `row(b, y, MaskedRowSums&)` (which calls add(w, v, m) for each pixel it counts)
 /// reduced in row order; 0 when sum m <= 0 (an empty mask: never NaN).
 template <class Row>

@@ -1,5 +1,5 @@
-// insta_dm/losses/geometric.hpp: L_g, the geometric consistency loss of paper eq. 22, over the
-// depth-inconsistency map D^diff of eqs. 17-19 (depth_inconsistency.hpp, instance_synthesis.hpp).
+// insta_dm/losses/geometric.hpp: L_g, the geometric consistency loss of paper eq. 20, over the
+// depth-inconsistency map D^diff of eqs. 15-17 (depth_inconsistency.hpp, instance_synthesis.hpp).
 // Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
 
@@ -12,7 +12,7 @@
 
 namespace insta_dm {
 
-/// L_g of eq. 22 over the batch: sum_x M(x) D^diff(x) / sum_x M(x), both (B, 1, H, W); 0 when
+/// L_g of eq. 20 over the batch: sum_x M(x) D^diff(x) / sum_x M(x), both (B, 1, H, W); 0 when
 /// sum(M) <= 0. Pixels with M = 0 are skipped.
 template <class T>
 double geometric_consistency_loss(const TensorView<const T, 4>& ddiff, const TensorView<const T, 4>& mask,

@@ -1,4 +1,4 @@
-// insta_dm/losses/height.hpp: L_h, the object height constraint of paper eq. 25 (the reference's
+// insta_dm/losses/height.hpp: L_h, the object height constraint of paper eq. 23 (the reference's
 // per-instance form). Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
 
@@ -136,7 +136,7 @@ void height_instances(const HeightLossInputs<T>& in, LossWorkspace<T>& ws, std::
 
 }  // namespace detail
 
-/// L_h of eq. 25 in the reference's per-instance form, averaged over the valid instances of the
+/// L_h of eq. 23 in the reference's per-instance form, averaged over the valid instances of the
 /// batch:  (1/n) sum_{b, k valid} |D_obj^k - f_y p_h / h_k| / mean(D_b),
 /// D_obj^k = sum M^k D / sum M^k (the masked mean depth), h_k the pixel height of the mask
 /// (Options::pixel_height), mean(D_b) the mean depth of the whole image b (a constant in

@@ -1,4 +1,4 @@
-// insta_dm/losses/photometric.hpp: the photometric error and L_r of paper eq. 21, each as a forward
+// insta_dm/losses/photometric.hpp: the photometric error and L_r of paper eq. 19, each as a forward
 // that returns the value and a backward that maps an upstream gradient to every differentiable
 // input. Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
@@ -108,7 +108,7 @@ void photometric_backward_impl(const TensorView<const T, 4>& I, const TensorView
 
 }  // namespace detail
 
-/// The per-pixel photometric error of eq. 21 between the target I and the synthesized I^, both
+/// The per-pixel photometric error of eq. 19 between the target I and the synthesized I^, both
 /// (B, C, H, W) with H, W >= 2, as the mean over the C channels of
 ///   paper (Options::photometric == paper):  (1 - gamma) |I - I^| + gamma (1 - SSIM(I, I^))
 ///   reference:                              0.85 clamp((1 - SSIM) / 2, 0, 1) + 0.15 clamp(|I - I^|, 0, 1)
@@ -153,8 +153,8 @@ template <class T>
 struct ReconstructionInputs {
   TensorView<const T, 4> target;       ///< I_2, (B, C, H, W), H, W >= 2
   TensorView<const T, 4> synthesized;  ///< I^_{1->2}, (B, C, H, W)
-  TensorView<const T, 4> weight;       ///< V_{1->2} = (1 - D^diff) M^, eq. 20, (B, 1, H, W)
-  TensorView<const T, 4> valid;        ///< M^_{1->2}, eq. 16, (B, 1, H, W): the normaliser
+  TensorView<const T, 4> weight;       ///< V_{1->2} = (1 - D^diff) M^, eq. 18, (B, 1, H, W)
+  TensorView<const T, 4> valid;        ///< M^_{1->2}, eq. 14, (B, 1, H, W): the normaliser
 };
 
 /// Gradients to fill (overwritten). `valid` is a mask: no gradient.
@@ -214,7 +214,7 @@ TensorView<const T, 4> reconstruction_support(const TensorView<const T, 4>& vali
 
 }  // namespace detail
 
-/// L_r of eq. 21 over the batch: sum_x E(x) V(x) pe(x) / sum_x E(x) M(x), pe of photometric_error,
+/// L_r of eq. 19 over the batch: sum_x E(x) V(x) pe(x) / sum_x E(x) M(x), pe of photometric_error,
 /// sums over every pixel of every image of the batch; 0 when the normaliser is <= 0. E selects the
 /// pixels L_r counts (Options::reconstruction_support): by default E(x) = 1 when M > 0 on the whole
 /// SSIM window of x, else 0, so that no SSIM value that read an out-of-view sample enters L_r; with

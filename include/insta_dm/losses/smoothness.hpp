@@ -1,4 +1,4 @@
-// insta_dm/losses/smoothness.hpp: L_s, the edge-aware depth smoothness of paper eq. 23 (paper or
+// insta_dm/losses/smoothness.hpp: L_s, the edge-aware depth smoothness of paper eq. 21 (paper or
 // reference form, Options::smoothness). Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
 
@@ -54,7 +54,7 @@ void smoothness_scales(const TensorView<const T, 4>& depth, LossWorkspace<T>& ws
 
 }  // namespace detail
 
-/// L_s of eq. 23 for depth D (B, 1, H, W) and image I (B, C, H, W). With the backward differences
+/// L_s of eq. 21 for depth D (B, 1, H, W) and image I (B, C, H, W). With the backward differences
 /// dx D(y, x) = D(y, x) - D(y, x-1) (x >= 1), dy D(y, x) = D(y, x) - D(y-1, x) (y >= 1) and the
 /// edge weights w_x = exp(-mean_c |dx I_c|), w_y = exp(-mean_c |dy I_c|), as a mean over the
 /// B H W pixels (the first column has no dx term and the first row no dy term: "zeroed"):

@@ -1,4 +1,4 @@
-// insta_dm/losses/translation_prior.hpp: L_t, the object translation prior of paper eq. 24.
+// insta_dm/losses/translation_prior.hpp: L_t, the object translation prior of paper eq. 22.
 // Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
 
@@ -125,7 +125,7 @@ void translation_prior_sums(const TranslationPriorInputs<T>& in, LossWorkspace<T
 
 }  // namespace detail
 
-/// L_t of eq. 24, summed over the images of the batch: sum_b sum_k |t^k - t_p^k|_1 over the valid
+/// L_t of eq. 22, summed over the images of the batch: sum_b sum_k |t^k - t_p^k|_1 over the valid
 /// instances, with t_p^k = mean_{M_fw^k} X_fw - mean_{M_t^k} X_t, X = D K^-1 [u, v, 1]^T
 /// (back-projection; means weighted by the masks): the mean 3-D motion of the object's points from
 /// the target frame to the warped one, in the orientation of the object motion P^k_{t->s} that
