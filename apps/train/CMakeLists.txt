@@ -68,9 +68,13 @@ if(INSTA_DM_BUILD_TORCH_TESTS)
   add_test(NAME train_cli
            COMMAND ${CMAKE_COMMAND} -DTRAIN=$<TARGET_FILE:insta_dm_train> -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_test
                    -P ${_tests}/cli_test.cmake)
+  # Killed with SIGKILL at random moments and resumed: the same log, evaluation and weights as an
+  # uninterrupted run; a truncated checkpoint is refused naming the file.
+  add_test(NAME train_kill_resume
+           COMMAND bash ${_tests}/kill_resume_test.sh $<TARGET_FILE:insta_dm_train> ${CMAKE_CURRENT_BINARY_DIR}/kill_resume_test)
   set_tests_properties(train_loader train_metrics PROPERTIES LABELS train TIMEOUT 300)
   set_tests_properties(train_ops PROPERTIES LABELS train TIMEOUT 300 ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
   # Two threads each, run one at a time; passive OpenMP waiting, since CI shares its cores.
-  set_tests_properties(train_smoke train_cli train_minimal PROPERTIES LABELS train TIMEOUT 600 RUN_SERIAL TRUE
+  set_tests_properties(train_smoke train_cli train_minimal train_kill_resume PROPERTIES LABELS train TIMEOUT 600 RUN_SERIAL TRUE
                        ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
 endif()

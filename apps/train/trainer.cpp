@@ -363,29 +363,45 @@ torch::serialize::InputArchive open_checkpoint(const std::string& path) {
   return ar;
 }
 
+// Runs `read` on an opened checkpoint; a missing or corrupt entry becomes an error naming the file.
+template <class F>
+auto read_checkpoint_entries(const std::string& path, F&& read) {
+  try {
+    return read();
+  } catch (const std::invalid_argument&) {
+    throw;
+  } catch (const std::exception& e) {
+    std::string what = e.what();
+    what = what.substr(0, std::min(what.find('\n'), std::size_t(300)));
+    throw std::invalid_argument("checkpoint '" + path + "' is incomplete or corrupt: " + what);
+  }
+}
+
 TrainState load_checkpoint(const std::string& path, const TrainConfig& c, Model& model, torch::optim::Adam& optim) {
   auto ar = open_checkpoint(path);
-  const std::string sig = read_string(ar, "signature");
-  if (sig != model_signature(c))
-    throw std::invalid_argument("checkpoint '" + path + "' was written by a run with " + sig + ", this run has " +
-                                model_signature(c));
-  torch::serialize::InputArchive m, o;
-  ar.read("model", m);
-  ar.read("optimizer", o);
-  model->load(m);
-  optim.load(o);
-  TrainState st;
-  st.step = read_int(ar, "step");
-  st.rng.set_state(static_cast<std::uint64_t>(read_int(ar, "rng")));
-  Tensor perm;
-  ar.read("perm", perm, true);
-  st.perm.assign(perm.data_ptr<int64_t>(), perm.data_ptr<int64_t>() + perm.numel());
-  st.perm_pos = read_int(ar, "perm_pos");
-  Tensor g;
-  ar.read("torch_rng", g, true);
-  at::Generator gen = at::detail::getDefaultCPUGenerator();  // a handle sharing the global state
-  gen.set_state(g);
-  return st;
+  return read_checkpoint_entries(path, [&] {
+    const std::string sig = read_string(ar, "signature");
+    if (sig != model_signature(c))
+      throw std::invalid_argument("checkpoint '" + path + "' was written by a run with " + sig + ", this run has " +
+                                  model_signature(c));
+    torch::serialize::InputArchive m, o;
+    ar.read("model", m);
+    ar.read("optimizer", o);
+    model->load(m);
+    optim.load(o);
+    TrainState st;
+    st.step = read_int(ar, "step");
+    st.rng.set_state(static_cast<std::uint64_t>(read_int(ar, "rng")));
+    Tensor perm;
+    ar.read("perm", perm, true);
+    st.perm.assign(perm.data_ptr<int64_t>(), perm.data_ptr<int64_t>() + perm.numel());
+    st.perm_pos = read_int(ar, "perm_pos");
+    Tensor g;
+    ar.read("torch_rng", g, true);
+    at::Generator gen = at::detail::getDefaultCPUGenerator();  // a handle sharing the global state
+    gen.set_state(g);
+    return st;
+  });
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -850,15 +866,17 @@ struct LoadedModel {
 
 LoadedModel load_model(const std::string& path) {
   auto ar = open_checkpoint(path);
-  LoadedModel lm;
-  lm.width = read_int(ar, "width");
-  lm.height = read_int(ar, "height");
-  lm.model = Model(read_string(ar, "disparity"), 0.02);
-  torch::serialize::InputArchive m;
-  ar.read("model", m);
-  lm.model->load(m);
-  lm.model->eval();
-  return lm;
+  return read_checkpoint_entries(path, [&] {
+    LoadedModel lm;
+    lm.width = read_int(ar, "width");
+    lm.height = read_int(ar, "height");
+    lm.model = Model(read_string(ar, "disparity"), 0.02);
+    torch::serialize::InputArchive m;
+    ar.read("model", m);
+    lm.model->load(m);
+    lm.model->eval();
+    return lm;
+  });
 }
 
 }  // namespace
