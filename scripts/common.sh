@@ -4,7 +4,7 @@
 INSTA_DM_DEBIAN_PACKAGES=(build-essential cmake ninja-build pkg-config libeigen3-dev catch2 meson
                           libbenchmark-dev libpng-dev libjpeg62-turbo-dev libceres-dev libcli11-dev
                           pybind11-dev python3-dev python3-numpy python3-pytest python3-torch
-                          libtorch-dev
+                          libtorch-dev libgloo-dev
                           clang libclang-rt-14-dev libomp-14-dev)  # scripts/sanitizers.sh, tests/fuzz
 
 # Installs whichever of the packages above dpkg does not list as installed (nothing to do, and no

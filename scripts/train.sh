@@ -15,6 +15,8 @@
 #   scripts/train.sh eval --checkpoint out/train/checkpoint.pt
 #   scripts/train.sh infer --checkpoint out/train/checkpoint.pt photo.png
 #   scripts/train.sh --help                        # every option
+#   scripts/train.sh --nproc 2 --steps 600         # data-parallel: 2 local processes (scripts/launch_local.sh),
+#                                                  # each with its own batch (apps/train/README.md)
 # Environment: INSTA_DM_JOBS (parallel build jobs, default nproc). On a machine whose cores are busy
 # with other work, OMP_WAIT_POLICY=PASSIVE makes each step several times faster (idle threads
 # sleep instead of spinning); on an idle machine the default is faster.
@@ -22,7 +24,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 root="$(pwd)"
 source scripts/common.sh
-INSTA_DM_DEBIAN_PACKAGES+=(libtorch-dev libcli11-dev libpng-dev libjpeg62-turbo-dev)
+INSTA_DM_DEBIAN_PACKAGES+=(libtorch-dev libgloo-dev libcli11-dev libpng-dev libjpeg62-turbo-dev)
 
 insta_dm_ensure_packages
 if [[ ! -f build/CMakeCache.txt ]]; then
@@ -39,12 +41,25 @@ case "${1:-}" in
   train | eval | infer | ablation | generate) cmd="$1"; shift ;;
   -h | --help) exec "$root/build/apps/insta_dm_train" train --help ;;
 esac
-args=("$@")
+args=()
+nproc_=1
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --nproc) nproc_="${2:?--nproc needs a number}"; shift 2 ;;
+    --nproc=*) nproc_="${1#--nproc=}"; shift ;;
+    *) args+=("$1"); shift ;;
+  esac
+done
+if [[ ! "$nproc_" =~ ^[1-9][0-9]*$ ]]; then echo "--nproc must be a positive integer, got '$nproc_'" >&2; exit 2; fi
+if [[ "$nproc_" -gt 1 && "$cmd" != train ]]; then echo "--nproc applies to train only" >&2; exit 2; fi
 if [[ "$cmd" == train || "$cmd" == ablation ]]; then
   has_out=0
   for a in "${args[@]}"; do [[ "$a" == --out || "$a" == --out=* ]] && has_out=1; done
   if [[ $has_out -eq 0 ]]; then
     if [[ "$cmd" == train ]]; then args=(--out out/train "${args[@]}"); else args=(--out out/ablation "${args[@]}"); fi
   fi
+fi
+if [[ "$nproc_" -gt 1 ]]; then
+  exec "$root/scripts/launch_local.sh" "$nproc_" "$root/build/apps/insta_dm_train" "$cmd" "${args[@]}"
 fi
 exec "$root/build/apps/insta_dm_train" "$cmd" "${args[@]}"

@@ -19,8 +19,18 @@ insta_dm_use_image_io(insta_dm_train_data PUBLIC)
 insta_dm_project_warnings(insta_dm_train_data)
 
 # The training loop, checkpoints, evaluation, inference, ablation, around insta_dm_train_core.
-add_library(insta_dm_train_lib STATIC trainer.cpp)
+add_library(insta_dm_train_lib STATIC trainer.cpp distributed.cpp)
 target_link_libraries(insta_dm_train_lib PUBLIC insta_dm_train_data PRIVATE insta_dm_train_core)
+# Data-parallel training (distributed.cpp): c10d's ProcessGroupGloo is in libtorch_cpu, its header
+# needs Gloo's (Debian: libgloo-dev). Without them, --world-size > 1 is an error saying so.
+find_path(INSTA_DM_GLOO_INCLUDE_DIR gloo/context.h)
+if(INSTA_DM_GLOO_INCLUDE_DIR)
+  set_source_files_properties(distributed.cpp PROPERTIES COMPILE_DEFINITIONS "USE_C10D_GLOO;INSTA_DM_HAVE_GLOO")
+  target_include_directories(insta_dm_train_lib PRIVATE ${INSTA_DM_GLOO_INCLUDE_DIR})
+else()
+  message(WARNING "gloo/context.h not found (Debian: apt install libgloo-dev): insta_dm_train is built without "
+                  "data-parallel training")
+endif()
 insta_dm_project_warnings(insta_dm_train_lib)
 
 add_executable(insta_dm_train main.cpp)
@@ -72,6 +82,17 @@ if(INSTA_DM_BUILD_TORCH_TESTS)
   # uninterrupted run; a truncated checkpoint is refused naming the file.
   add_test(NAME train_kill_resume
            COMMAND bash ${_tests}/kill_resume_test.sh $<TARGET_FILE:insta_dm_train> ${CMAKE_CURRENT_BINARY_DIR}/kill_resume_test)
+  # Data-parallel training on loopback (tests/train/ddp_test.sh): 2 x 2 = 1 x 4, faults named,
+  # bad configurations, resume with another world size. Needs Gloo (libgloo-dev).
+  if(INSTA_DM_GLOO_INCLUDE_DIR)
+    foreach(_mode equivalence faults config resume)
+      add_test(NAME train_ddp_${_mode}
+               COMMAND bash ${_tests}/ddp_test.sh ${_mode} $<TARGET_FILE:insta_dm_train> ${CMAKE_CURRENT_BINARY_DIR}/ddp_test
+                       ${PROJECT_SOURCE_DIR}/scripts/launch_local.sh)
+      set_tests_properties(train_ddp_${_mode} PROPERTIES LABELS train TIMEOUT 300 RUN_SERIAL TRUE
+                           ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
+    endforeach()
+  endif()
   set_tests_properties(train_loader train_metrics PROPERTIES LABELS train TIMEOUT 300)
   set_tests_properties(train_ops PROPERTIES LABELS train TIMEOUT 300 ENVIRONMENT "OMP_WAIT_POLICY=PASSIVE")
   # Two threads each, run one at a time; passive OpenMP waiting, since CI shares its cores.

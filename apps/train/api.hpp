@@ -49,8 +49,30 @@ struct DataConfig {
   bool verbose = true;  ///< print what is loaded or generated
 };
 
+/// Data-parallel training (distributed.hpp): N processes, one machine or several, each with its own
+/// shard of every epoch and its own batch; gradients averaged every step over c10d / Gloo.
+/// world_size 1 (the default) creates no process group and leaves the training unchanged.
+struct DistConfig {
+  int rank = 0;                          ///< 0 .. world_size - 1; rank 0 hosts the store and writes the outputs
+  int world_size = 1;
+  int local_rank = 0;                    ///< rank on this machine (torchrun's LOCAL_RANK; logged)
+  std::string master_addr = "127.0.0.1"; ///< where rank 0's TCPStore listens
+  int master_port = 29500;
+  double timeout_s = 300;                ///< store, rendezvous and every collective: a dead or hung rank
+                                         ///< ends the others after at most this long
+  double bucket_mb = 25;                 ///< gradients are all-reduced in flat buckets of about this size
+  std::int64_t check_every = 1;          ///< compare a checksum of the parameters of every rank every N steps (0: never)
+};
+
 struct TrainConfig {
   DataConfig data;
+  DistConfig dist;
+  std::string sampler = "auto";    ///< sample order: "shuffle" (one process: a permutation drawn from the
+                                   ///< run's random stream, as before), "epoch" (the permutation of epoch e
+                                   ///< seeded by (seed, e), dealt to the ranks round-robin; per-sample
+                                   ///< augmentation seeds), "auto": shuffle for one process, epoch for several
+  std::string batch_norm = "batch";  ///< "batch": batch statistics of each process's own batch (DDP's
+                                     ///< default); "frozen": BatchNorm layers in eval mode (running statistics)
   std::string out = "out/train";  ///< run folder: log.csv, checkpoint.pt, pictures/, eval.json
   Options options = Options::paper();
   Variant variant = Variant::full;
@@ -87,6 +109,8 @@ struct TrainConfig {
                                       ///< invariant log loss), no self-supervision: checks network and data
   bool overfit_batch = false;         ///< debugging: every step uses the first batch (the loss must fall)
   std::int64_t inject_nan_at_step = -1;  ///< testing: the loss of this step becomes NaN
+  std::string dump_parameters;        ///< testing: write every parameter, flattened in the model's order,
+                                      ///< as one float32 .npy here at the end (rank 0)
 };
 
 /// Every loss term of one step (the weighted total and each unweighted term).
@@ -129,6 +153,11 @@ struct TrainResult {
   std::vector<std::pair<std::int64_t, EvalResult>> eval_history;  ///< (steps done, result) of --eval-every by this call
   double seconds = 0;
 };
+
+/// Fills the unset fields of `c` (rank, world_size, local_rank, master_port < 0; master_addr empty)
+/// from torchrun's environment (RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR, MASTER_PORT), else the
+/// defaults of DistConfig (local_rank: the rank). std::invalid_argument names a malformed variable.
+void resolve_distributed_config(DistConfig& c);
 
 /// Trains; see TrainConfig. Throws std::invalid_argument on bad configuration or data, and
 /// std::runtime_error when resuming from a missing or incompatible checkpoint.

@@ -449,7 +449,16 @@ void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association&
 
 }  // namespace
 
-Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
+Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const { return make_batch(samples, &rng, nullptr); }
+
+Batch Dataset::batch(const std::vector<std::int64_t>& samples, std::vector<Rng>& rngs) const {
+  if (rngs.size() != samples.size())
+    throw std::invalid_argument("Dataset::batch: " + std::to_string(samples.size()) + " samples but " +
+                                std::to_string(rngs.size()) + " random streams");
+  return make_batch(samples, nullptr, &rngs);
+}
+
+Batch Dataset::make_batch(const std::vector<std::int64_t>& samples, Rng* shared, std::vector<Rng>* per_sample) const {
   Batch b;
   b.B = static_cast<std::int64_t>(samples.size());
   b.N = instances_ ? config_.max_instances : 0;
@@ -474,6 +483,7 @@ Batch Dataset::batch(const std::vector<std::int64_t>& samples, Rng& rng) const {
     const std::int64_t id = samples[static_cast<std::size_t>(i)];
     const Association& as = association(id);
     const Sample& smp = samples_[static_cast<std::size_t>(id)];
+    Rng& rng = per_sample ? (*per_sample)[static_cast<std::size_t>(i)] : *shared;
     std::array<std::shared_ptr<const Frame>, 3> fr = {frame(smp.scene, smp.t - 1), frame(smp.scene, smp.t),
                                                       frame(smp.scene, smp.t + 1)};
     // Augmentation parameters, shared by the three frames.

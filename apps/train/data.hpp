@@ -158,6 +158,9 @@ class Dataset {
   const Association& association(std::int64_t i) const;
   /// A batch of the given samples; `rng` drives the augmentation (when enabled in the config).
   Batch batch(const std::vector<std::int64_t>& samples, Rng& rng) const;
+  /// The same with one random stream per sample (rngs[i] drives sample i's augmentation), so that a
+  /// sample is augmented alike whichever batch or process it lands in (data-parallel training).
+  Batch batch(const std::vector<std::int64_t>& samples, std::vector<Rng>& rngs) const;
   /// Held-out frames of the val split that have ground-truth depth (evenly spaced, at most
   /// config.eval_frames); empty if there are none.
   std::vector<EvalFrame> eval_frames() const;
@@ -171,6 +174,7 @@ class Dataset {
     Index t;
   };
   std::shared_ptr<const Frame> frame(std::size_t scene, Index t) const;
+  Batch make_batch(const std::vector<std::int64_t>& samples, Rng* shared, std::vector<Rng>* per_sample) const;
 
   DataConfig config_;
   bool instances_;

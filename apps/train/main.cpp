@@ -126,6 +126,29 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_flag("--no-eval", c.no_eval, "no evaluation at the end");
   app->add_flag("--no-pictures", c.no_pictures, "no PNG pictures");
   app->add_flag("-q,--quiet", c.quiet, "no progress bar and messages");
+  app->add_option("--dump-parameters", t.dump_parameters, "testing: write the parameters at the end as one float32 .npy");
+  // Data-parallel training (apps/train/README.md): unset options come from torchrun's environment.
+  DistConfig& d = t.dist;
+  app->add_option("--rank", d.rank, "this process's rank, 0 .. world size - 1 [$RANK, else 0]");
+  app->add_option("--world-size", d.world_size, "processes training together [$WORLD_SIZE, else 1]");
+  app->add_option("--local-rank", d.local_rank, "rank on this machine [$LOCAL_RANK, else the rank]");
+  app->add_option("--master-addr", d.master_addr, "address of rank 0's store [$MASTER_ADDR, else 127.0.0.1]");
+  app->add_option("--master-port", d.master_port, "port of rank 0's store [$MASTER_PORT, else 29500]");
+  app->add_option("--dist-timeout", d.timeout_s, "seconds after which a dead or hung rank ends the others")
+      ->capture_default_str();
+  app->add_option("--bucket-mb", d.bucket_mb, "gradients are all-reduced in flat buckets of about this many MB")
+      ->capture_default_str();
+  app->add_option("--check-every", d.check_every, "compare the parameters' checksums of all ranks every N steps (0: never)")
+      ->capture_default_str();
+  app->add_option("--sampler", t.sampler,
+                  "sample order: shuffle (one process), epoch (seeded per epoch, dealt to the ranks; the default with "
+                  "several), auto")
+      ->check(CLI::IsMember({"auto", "shuffle", "epoch"}))
+      ->capture_default_str();
+  app->add_option("--batch-norm", t.batch_norm,
+                  "batch: each process's batch statistics (DDP's default); frozen: running statistics (eval mode)")
+      ->check(CLI::IsMember({"batch", "frozen"}))
+      ->capture_default_str();
 }
 
 void finish_train_config(Cli& c) {
@@ -159,12 +182,16 @@ void finish_train_config(Cli& c) {
   t.write_pictures = !c.no_pictures;
   t.progress = !c.quiet;
   t.data.verbose = !c.quiet;
+  resolve_distributed_config(t.dist);
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   Cli c;
+  // Data-parallel options left unset fall back to torchrun's environment (resolve_distributed_config).
+  c.train.dist.rank = c.train.dist.world_size = c.train.dist.local_rank = c.train.dist.master_port = -1;
+  c.train.dist.master_addr.clear();
   CLI::App app{"insta_dm_train: the complete method of Insta-DM (instance-wise depth and motion learning) in LibTorch"};
   app.require_subcommand(1);
   CLI::App* train_cmd = app.add_subcommand("train", "train (default: the built-in synthetic dataset, a few minutes)");
@@ -197,11 +224,15 @@ int main(int argc, char** argv) {
       finish_train_config(c);
       const TrainResult r = train_model(c.train);
       if (r.stopped_on_nan) return 3;
+      if (c.train.dist.rank != 0) return 0;  // data-parallel: rank 0 writes and reports
       if (r.evaluated) std::cout << format_metrics_table(r.eval);
       std::cout << "checkpoint: " << r.checkpoint << "\nlog: " << c.train.out << "/log.csv\npictures: " << c.train.out
                 << "/pictures/\n";
     } else if (ablation_cmd->parsed()) {
       finish_train_config(c);
+      if (c.train.dist.world_size > 1)
+        throw std::invalid_argument("ablation runs in one process (--world-size / WORLD_SIZE " +
+                                    std::to_string(c.train.dist.world_size) + ")");
       AblationConfig a;
       a.base = c.train;
       if (!c.variants.empty()) {

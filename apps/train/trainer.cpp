@@ -29,6 +29,7 @@
 
 #include "api.hpp"
 #include "data.hpp"
+#include "distributed.hpp"
 #include "nets.hpp"
 #include "ops.hpp"
 #include "step.hpp"
@@ -310,6 +311,46 @@ struct TrainState {
   Rng rng;
   std::vector<int64_t> perm;
   int64_t perm_pos = 0;
+  // --sampler epoch: samples drawn so far by all ranks together (the position in the global order).
+  std::string sampler = "shuffle";
+  int64_t sample_pos = 0;
+};
+
+// ------------------------------------------------------------------------------------------------
+// The epoch sampler (TrainConfig::sampler "epoch", data-parallel training): the global sample order
+// is the concatenation of the permutations of epochs 0, 1, 2, ..., the one of epoch e drawn from
+// (seed, e) alone; position p of it is sample perm_e[p mod N], e = p / N. A step of W ranks with
+// batch b takes positions sample_pos .. sample_pos + W b - 1, rank r those congruent to r modulo W,
+// and each sample is augmented by a random stream of (seed, p). The order, and what each sample
+// looks like, do not depend on the number of processes: a run resumed with another world size
+// continues the same sequence from the checkpoint's sample_pos, dealt to the new ranks.
+
+std::uint64_t mix_seed(std::uint64_t seed, std::uint64_t salt, std::uint64_t i) {
+  Rng r(seed * 0x9E3779B97F4A7C15ull ^ (salt + 0x632BE59BD9B4E019ull * (i + 1)));
+  r.next();
+  return r.next();
+}
+
+class EpochSampler {
+ public:
+  EpochSampler(std::uint64_t seed, int64_t n) : seed_(seed), n_(n) {}
+  int64_t sample(int64_t pos) {
+    const int64_t e = pos / n_;
+    if (e != epoch_) {
+      perm_.resize(static_cast<std::size_t>(n_));
+      std::iota(perm_.begin(), perm_.end(), 0);
+      Rng rng(mix_seed(seed_, 1, static_cast<std::uint64_t>(e)));
+      for (int64_t i = n_ - 1; i > 0; --i) std::swap(perm_[static_cast<std::size_t>(i)], perm_[static_cast<std::size_t>(rng.below(i + 1))]);
+      epoch_ = e;
+    }
+    return perm_[static_cast<std::size_t>(pos % n_)];
+  }
+  Rng augmentation(int64_t pos) const { return Rng(mix_seed(seed_, 2, static_cast<std::uint64_t>(pos))); }
+
+ private:
+  std::uint64_t seed_;
+  int64_t n_, epoch_ = -1;
+  std::vector<int64_t> perm_;
 };
 
 std::string model_signature(const TrainConfig& c) {
@@ -330,6 +371,8 @@ void save_checkpoint(const std::string& path, const TrainConfig& c, Model& model
   ar.write("rng", c10::IValue(static_cast<int64_t>(st.rng.state())));
   ar.write("perm", torch::tensor(st.perm, torch::kInt64), true);
   ar.write("perm_pos", c10::IValue(st.perm_pos));
+  ar.write("sampler", c10::IValue(st.sampler));
+  ar.write("sample_pos", c10::IValue(st.sample_pos));
   ar.write("signature", c10::IValue(model_signature(c)));
   ar.write("width", c10::IValue(c.data.width));
   ar.write("height", c10::IValue(c.data.height));
@@ -361,6 +404,12 @@ torch::serialize::InputArchive open_checkpoint(const std::string& path) {
     throw std::invalid_argument("checkpoint '" + path + "' cannot be read: " + std::string(e.what()).substr(0, 300));
   }
   return ar;
+}
+
+std::string checkpoint_sampler(const std::string& path) {
+  auto ar = open_checkpoint(path);
+  c10::IValue v;
+  return ar.try_read("sampler", v) && v.isString() ? v.toStringRef() : std::string("shuffle");
 }
 
 // Runs `read` on an opened checkpoint; a missing or corrupt entry becomes an error naming the file.
@@ -396,6 +445,9 @@ TrainState load_checkpoint(const std::string& path, const TrainConfig& c, Model&
     ar.read("perm", perm, true);
     st.perm.assign(perm.data_ptr<int64_t>(), perm.data_ptr<int64_t>() + perm.numel());
     st.perm_pos = read_int(ar, "perm_pos");
+    c10::IValue v;  // written since data-parallel training; older checkpoints used the shuffle sampler
+    if (ar.try_read("sampler", v) && v.isString()) st.sampler = v.toStringRef();
+    if (ar.try_read("sample_pos", v) && v.isInt()) st.sample_pos = v.toInt();
     Tensor g;
     ar.read("torch_rng", g, true);
     at::Generator gen = at::detail::getDefaultCPUGenerator();  // a handle sharing the global state
@@ -533,6 +585,87 @@ void validate(const TrainConfig& c) {
     bad("--disparity must be 'sigmoid' or 'softplus', got '" + c.disparity + "'");
   if (c.data.max_instances < 1 && flags_of(c.variant).instances)
     bad("variant '" + std::string(name_of(c.variant)) + "' uses instances: --mni must be >= 1");
+  if (c.dist.world_size < 1) bad("--world-size must be >= 1, got " + std::to_string(c.dist.world_size));
+  if (c.dist.rank < 0 || c.dist.rank >= c.dist.world_size)
+    bad("--rank must be in 0 .. world size - 1 = " + std::to_string(c.dist.world_size - 1) + ", got " +
+        std::to_string(c.dist.rank));
+  if (c.dist.check_every < 0) bad("--check-every must be >= 0, got " + std::to_string(c.dist.check_every));
+  if (c.sampler != "auto" && c.sampler != "shuffle" && c.sampler != "epoch")
+    bad("--sampler must be 'auto', 'shuffle' or 'epoch', got '" + c.sampler + "'");
+  if (c.sampler == "shuffle" && c.dist.world_size > 1)
+    bad("--sampler shuffle is one process's order; with --world-size " + std::to_string(c.dist.world_size) +
+        " use --sampler epoch (the default)");
+  if (c.batch_norm != "batch" && c.batch_norm != "frozen")
+    bad("--batch-norm must be 'batch' or 'frozen', got '" + c.batch_norm + "'");
+}
+
+/// The sampler a checkpoint was written with ("shuffle" for those written before it was recorded).
+std::string checkpoint_sampler(const std::string& path);
+
+/// --batch-norm frozen: every BatchNorm layer in eval mode (its running statistics; no update).
+void apply_batch_norm_mode(Model& model, const std::string& mode) {
+  if (mode != "frozen") return;
+  for (const auto& m : model->modules(/*include_self=*/false))
+    if (auto* bn = m->as<torch::nn::BatchNorm2d>()) bn->eval();
+}
+
+/// What every rank must agree on (Distributed::check_same_options): everything that changes the
+/// computation, not where the outputs go or how many threads a rank uses.
+std::vector<std::pair<std::string, std::string>> options_fingerprint(const TrainConfig& c) {
+  std::vector<std::pair<std::string, std::string>> f;
+  const auto add = [&](const char* k, const auto& v) {
+    std::ostringstream os;
+    os.precision(17);
+    os << v;
+    f.emplace_back(k, os.str());
+  };
+  const DataConfig& d = c.data;
+  add("--variant", name_of(c.variant));
+  add("--size", std::to_string(d.width) + "x" + std::to_string(d.height));
+  add("--batch-size", c.batch_size);
+  add("--steps", c.steps);
+  add("--lr", c.lr);
+  add("betas", std::to_string(c.beta1) + "," + std::to_string(c.beta2));
+  add("--lr-decay-epochs", c.lr_decay_epochs);
+  add("--epoch-size", c.epoch_size);
+  add("--height-prior", c.height_prior_init);
+  add("height prior lr scale", c.height_prior_lr_scale);
+  add("--pose-lr-scale", c.pose_lr_scale);
+  add("--pose-order", c.pose_order);
+  add("--disparity", c.disparity);
+  add("--seed", c.seed);
+  add("--sampler", c.sampler);
+  add("--batch-norm", c.batch_norm);
+  add("--data", d.data.empty() ? std::string("(synthetic)") : d.data);
+  add("--mni", d.max_instances);
+  add("--association", d.association);
+  add("--iou", d.iou_threshold);
+  add("--no-augment", d.augment ? "no" : "yes");
+  add("--synthetic-*", std::to_string(d.synthetic_scenes) + " scenes " + std::to_string(d.synthetic_frames) +
+                           " frames " + std::to_string(d.synthetic_objects) + " objects seed " +
+                           std::to_string(d.synthetic_seed) + " aa " + std::to_string(d.synthetic_supersampling));
+  const Options& o = c.options;
+  const LossWeights& w = o.weights;
+  std::ostringstream ws;
+  ws.precision(17);
+  ws << w.reconstruction << "," << w.geometric << "," << w.smoothness << "," << w.translation << "," << w.height;
+  add("--weights", ws.str());
+  std::ostringstream os;
+  os << int(o.intrinsics) << " " << o.min_depth << " " << int(o.padding) << " " << o.upsample << " "
+     << int(o.splat_rounding) << " " << int(o.forward_image) << " " << o.detach_forward_warp << " "
+     << int(o.mask_rounding) << " " << int(o.background_validity) << " " << int(o.object_motion) << " "
+     << int(o.photometric) << " " << o.ssim_gamma << " " << int(o.reconstruction_support) << " " << int(o.smoothness)
+     << " " << o.height_detach_mean_depth << " " << int(o.pixel_height) << " " << o.translation_prior_constant;
+  add("--preset and the objective's options", os.str());
+  add("--resume", c.resume ? "yes" : "no");
+  add("--time-limit", c.time_limit_s);
+  add("--oracle-depth", std::string(c.oracle_depth ? "yes " : "no ") + std::to_string(c.oracle_depth_scale));
+  add("--supervised-depth", c.supervised_depth ? "yes" : "no");
+  add("--overfit-batch", c.overfit_batch ? "yes" : "no");
+  add("--dist-timeout", c.dist.timeout_s);
+  add("--bucket-mb", c.dist.bucket_mb);
+  add("--check-every", c.dist.check_every);
+  return f;
 }
 
 bool all_finite(Model& model) {
@@ -629,17 +762,34 @@ TrainResult train_model(const TrainConfig& config) {
   const VariantFlags flags = flags_of(config.variant);
   TrainResult result;
 
+  // Data-parallel training (distributed.hpp): only with several processes; rank 0 alone writes.
+  const std::string ckpt = join_path(config.out, "checkpoint.pt");
+  std::unique_ptr<Distributed> dist;
+  if (config.dist.world_size > 1) {
+    dist = std::make_unique<Distributed>(config.dist);
+    dist->check_same_options("options", options_fingerprint(config));
+  }
+  const int rank = dist ? dist->rank() : 0, world = dist ? dist->world_size() : 1;
+  const bool lead = rank == 0;
+  std::string sampler = config.sampler;
+  if (sampler == "auto")
+    sampler = world > 1 || (config.resume && fs::is_regular_file(ckpt) && checkpoint_sampler(ckpt) == "epoch") ? "epoch"
+                                                                                                              : "shuffle";
+
   DataConfig dc = config.data;
   dc.load_depth = config.oracle_depth || config.supervised_depth;
+  dc.verbose = dc.verbose && lead;
+  if (dist && !lead) dist->wait_for(0, "prepare the data");  // one process generates the synthetic data
   Dataset data(dc, flags.instances);
+  if (dist && lead) dist->wait_for(0, "prepare the data");
   if (dc.verbose) std::fprintf(stderr, "== data: %s\n", data.describe().c_str());
-  fs::create_directories(config.out);
-  if (config.write_pictures) fs::create_directories(join_path(config.out, "pictures"));
-  const std::string ckpt = join_path(config.out, "checkpoint.pt");
+  if (lead) fs::create_directories(config.out);
+  if (lead && config.write_pictures) fs::create_directories(join_path(config.out, "pictures"));
 
   torch::manual_seed(config.seed);
   Model model(config.disparity, config.height_prior_init);
   model->train();
+  apply_batch_norm_mode(model, config.batch_norm);
   // Three Adam groups: DepthNet, p_h (lr x height_prior_lr_scale), the two PoseNets (lr x pose_lr_scale).
   std::vector<Tensor> depth_params, pose_params;
   for (const auto& p : model->named_parameters()) {
@@ -658,9 +808,15 @@ TrainResult train_model(const TrainConfig& config) {
 
   TrainState st;
   st.rng = Rng(config.seed * 0x9E3779B97F4A7C15ull + 1);
+  st.sampler = sampler;
   if (config.resume) {
     if (fs::is_regular_file(ckpt)) {
       st = load_checkpoint(ckpt, config, model, optim);
+      if (st.sampler != sampler)
+        throw std::invalid_argument("checkpoint '" + ckpt + "' was written with --sampler " + st.sampler +
+                                    ", this run has --sampler " + sampler +
+                                    (sampler == "epoch" ? " (a --world-size > 1 run continues only a run trained with --sampler epoch)"
+                                                        : ""));
       result.checkpoint = ckpt;
       if (dc.verbose) std::fprintf(stderr, "== resumed from %s at step %lld\n", ckpt.c_str(), static_cast<long long>(st.step));
     } else if (dc.verbose) {
@@ -668,17 +824,41 @@ TrainResult train_model(const TrainConfig& config) {
     }
   }
 
+  // Every rank starts from rank 0's weights (and resumed at the same step, from the same checkpoint).
+  std::vector<Tensor> params = model->parameters();  // p_h included
+  std::vector<Tensor> buffers = model->buffers();
+  if (dist) {
+    dist->check_same_options("resume", {{"the resumed step (each rank reads OUT/checkpoint.pt; on several machines "
+                                         "OUT must be shared or the checkpoint copied)",
+                                         std::to_string(st.step) + " sample " + std::to_string(st.sample_pos)}});
+    std::vector<Tensor> all = params;
+    all.insert(all.end(), buffers.begin(), buffers.end());
+    dist->broadcast(all, "initial parameters");
+  }
+
   TorchObjective objective(config.options, step_config(config.variant, config.pose_order == "temporal"));
-  const int64_t B = config.batch_size;
-  const int64_t epoch_size = config.epoch_size > 0 ? config.epoch_size : std::max<int64_t>(1, data.num_samples() / B);
+  const int64_t B = config.batch_size, global_batch = B * world;
+  const bool epoch_sampler = sampler == "epoch";
+  EpochSampler epoch_order(config.seed, data.num_samples());
+  const int64_t epoch_size = config.epoch_size > 0 ? config.epoch_size
+                                                   : std::max<int64_t>(1, data.num_samples() / global_batch);
   const std::string csv_path = join_path(config.out, "log.csv");
-  prepare_csv(csv_path, kCsvHeader, st.step);
-  std::ofstream csv(csv_path, std::ios::app);
+  if (lead) prepare_csv(csv_path, kCsvHeader, st.step);
+  std::ofstream csv;
+  if (lead) csv.open(csv_path, std::ios::app);
+  // Data-parallel runs: OUT/distributed.csv, a row per step (rank 0).
+  std::ofstream dist_csv;
+  if (dist && lead) {
+    const std::string path = join_path(config.out, "distributed.csv");
+    const char* header = "step,world_size,global_batch,seconds,communication_seconds,bytes_all_reduced,checksum";
+    prepare_csv(path, header, st.step);
+    dist_csv.open(path, std::ios::app);
+  }
   // --eval-every: held-out metrics during training (row "step" = steps done; evaluation runs in
   // eval mode without gradients and draws no random numbers, so it leaves the training unchanged).
   std::vector<EvalFrame> eval_frames;
   std::ofstream eval_csv;
-  if (config.eval_every > 0) {
+  if (config.eval_every > 0 && lead) {
     eval_frames = data.eval_frames();
     if (eval_frames.empty()) {
       if (dc.verbose) std::fprintf(stderr, "== --eval-every: no held-out frames with ground-truth depth\n");
@@ -688,14 +868,22 @@ TrainResult train_model(const TrainConfig& config) {
       eval_csv.open(eval_path, std::ios::app);
     }
   }
-  Progress progress(st.step, config.steps, config.progress);
+  Progress progress(st.step, config.steps, config.progress && lead);
   if (dc.verbose)
     std::fprintf(stderr, "== training '%s' %lldx%lld, batch %lld, steps %lld -> %lld (%lld per epoch), %d threads, log %s\n",
                  name_of(config.variant), static_cast<long long>(dc.width), static_cast<long long>(dc.height),
                  static_cast<long long>(B), static_cast<long long>(st.step), static_cast<long long>(config.steps),
                  static_cast<long long>(epoch_size), at::get_num_threads(), csv_path.c_str());
+  if (dc.verbose && dist)
+    std::fprintf(stderr,
+                 "== data-parallel: %d processes x batch %lld = global batch %lld (sampler %s, from sample %lld), "
+                 "gradients all-reduced over Gloo at %s:%d in buckets of %g MB; OUT/distributed.csv\n",
+                 world, static_cast<long long>(B), static_cast<long long>(global_batch), sampler.c_str(),
+                 static_cast<long long>(st.sample_pos), config.dist.master_addr.c_str(), config.dist.master_port,
+                 config.dist.bucket_mb);
 
   const auto write_checkpoint = [&]() {
+    if (!lead) return;
     save_checkpoint(ckpt, config, model, optim, st);
     result.checkpoint = ckpt;
   };
@@ -703,8 +891,10 @@ TrainResult train_model(const TrainConfig& config) {
   StepResult last_pictures;
   bool have_pictures = false;
   while (st.step < config.steps) {
-    if (config.time_limit_s > 0 &&
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > config.time_limit_s) {
+    bool time_up = config.time_limit_s > 0 &&
+                   std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > config.time_limit_s;
+    if (dist && config.time_limit_s > 0) time_up = dist->sum({time_up ? 1.0 : 0.0}, "time limit")[0] > 0;
+    if (time_up) {
       progress.finish_line();
       if (dc.verbose) std::fprintf(stderr, "== time limit reached at step %lld\n", static_cast<long long>(st.step));
       break;
@@ -712,7 +902,14 @@ TrainResult train_model(const TrainConfig& config) {
     const auto t0 = std::chrono::steady_clock::now();
     // The next B samples of the shuffled order (reshuffled when used up).
     std::vector<int64_t> ids;
-    while (static_cast<int64_t>(ids.size()) < B && !(config.overfit_batch && fixed_batch.K.defined())) {
+    std::vector<Rng> sample_rngs;  // the epoch sampler's per-sample augmentation
+    if (dist && config.batch_norm == "batch") dist->broadcast(buffers, "BatchNorm buffers");  // as DDP does
+    while (epoch_sampler && static_cast<int64_t>(ids.size()) < B && !(config.overfit_batch && fixed_batch.K.defined())) {
+      const int64_t pos = st.sample_pos + rank + world * static_cast<int64_t>(ids.size());
+      ids.push_back(epoch_order.sample(pos));
+      sample_rngs.push_back(epoch_order.augmentation(pos));
+    }
+    while (!epoch_sampler && static_cast<int64_t>(ids.size()) < B && !(config.overfit_batch && fixed_batch.K.defined())) {
       if (st.perm_pos >= static_cast<int64_t>(st.perm.size())) {
         st.perm.resize(static_cast<std::size_t>(data.num_samples()));
         std::iota(st.perm.begin(), st.perm.end(), 0);
@@ -721,9 +918,12 @@ TrainResult train_model(const TrainConfig& config) {
       }
       ids.push_back(st.perm[static_cast<std::size_t>(st.perm_pos++)]);
     }
-    if (config.overfit_batch && !fixed_batch.K.defined()) fixed_batch = to_tensors(data.batch(ids, st.rng));
-    const BatchTensors bt = config.overfit_batch ? fixed_batch : to_tensors(data.batch(ids, st.rng));
-    const int64_t epoch = st.step / epoch_size;
+    const auto load = [&] { return to_tensors(epoch_sampler ? data.batch(ids, sample_rngs) : data.batch(ids, st.rng)); };
+    if (config.overfit_batch && !fixed_batch.K.defined()) fixed_batch = load();
+    const BatchTensors bt = config.overfit_batch ? fixed_batch : load();
+    // Epochs of the lr decay: of steps, or with the epoch sampler (and no --epoch-size) of samples.
+    const int64_t epoch = epoch_sampler && config.epoch_size == 0 ? st.sample_pos / std::max<int64_t>(1, data.num_samples())
+                                                                   : st.step / epoch_size;
     const double lr = config.lr * (config.lr_decay_epochs > 0 ? std::pow(0.5, double(epoch / config.lr_decay_epochs)) : 1.0);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[0].options()).lr(lr);
     static_cast<torch::optim::AdamOptions&>(optim.param_groups()[1].options()).lr(lr * config.height_prior_lr_scale);
@@ -768,8 +968,28 @@ TrainResult train_model(const TrainConfig& config) {
     log.obj_motion_ratio = r.motion.obj_ratio;
     log.parked_motion_ratio = r.motion.parked_ratio;
     bool finite = std::isfinite(loss);
+    if (finite) r.loss.backward();
+    int64_t bytes_reduced = 0;
+    if (dist) {
+      // One small all-reduce: whether every rank's loss is finite, the global mean of the loss terms,
+      // and which parameters have a gradient anywhere; then the gradients, averaged.
+      std::vector<double> v = {finite ? 0.0 : 1.0, finite ? loss : 0.0, r.terms.reconstruction, r.terms.geometric,
+                               r.terms.smoothness, r.terms.translation, r.terms.height};
+      for (const Tensor& p : params) v.push_back(p.grad().defined() ? 1.0 : 0.0);
+      const std::vector<double> g = dist->sum(v, "loss terms");
+      if (g[0] > 0) {
+        if (finite) failure = "the loss of " + std::to_string(int64_t(g[0])) + " other rank(s) was not finite";
+        finite = false;
+      } else {
+        double* terms[6] = {&log.loss, &log.reconstruction, &log.geometric, &log.smoothness, &log.translation, &log.height};
+        for (int k = 0; k < 6; ++k) *terms[k] = g[static_cast<std::size_t>(1 + k)] / double(world);
+        loss = log.loss;
+        std::vector<bool> defined(params.size());
+        for (std::size_t k = 0; k < params.size(); ++k) defined[k] = g[7 + k] > 0;
+        bytes_reduced = dist->average_gradients(params, defined);
+      }
+    }
     if (finite) {
-      r.loss.backward();
       optim.step();
       finite = all_finite(model);
       if (!finite) failure = "the weights became non-finite in the optimiser step";
@@ -785,21 +1005,33 @@ TrainResult train_model(const TrainConfig& config) {
                    result.checkpoint.empty() ? "(none written yet)" : result.checkpoint.c_str());
       result.stopped_on_nan = true;
       result.log.push_back(log);
-      append_csv(csv, log);
+      if (lead) append_csv(csv, log);
       break;
     }
+    int64_t checksum = 0;
+    if (dist && config.dist.check_every > 0 && (st.step + 1) % config.dist.check_every == 0)
+      checksum = dist->check_replicas(params, st.step);
     log.height_prior = model->height_prior.item<double>();
     log.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     ++st.step;
+    if (epoch_sampler) st.sample_pos += global_batch;
     result.log.push_back(log);
-    append_csv(csv, log);
+    if (lead) append_csv(csv, log);
+    if (dist_csv.is_open()) {
+      char row[200];
+      std::snprintf(row, sizeof row, "%lld,%d,%lld,%.4f,%.4f,%lld,%016llx\n", static_cast<long long>(log.step), world,
+                    static_cast<long long>(global_batch), log.seconds, dist->take_communication_seconds(),
+                    static_cast<long long>(bytes_reduced), static_cast<unsigned long long>(checksum));
+      dist_csv << row;
+      dist_csv.flush();
+    }
     progress.update(log);
     if (!config.supervised_depth && (pictures || st.step == config.steps)) {
       last_batch = bt;
       last_pictures = r;
       have_pictures = true;
     }
-    if (pictures) {
+    if (pictures && lead) {
       char name[64];
       std::snprintf(name, sizeof name, "step_%06lld.png", static_cast<long long>(st.step));
       write_step_picture(join_path(join_path(config.out, "pictures"), name), bt, r);
@@ -807,8 +1039,22 @@ TrainResult train_model(const TrainConfig& config) {
     if (eval_csv.is_open() && st.step % config.eval_every == 0) {
       result.eval_history.emplace_back(st.step, evaluate_model(model, eval_frames));
       append_eval_csv(eval_csv, st.step, result.eval_history.back().second);
+      apply_batch_norm_mode(model, config.batch_norm);  // evaluate_model restores train mode
     }
     if (config.checkpoint_every > 0 && st.step % config.checkpoint_every == 0) write_checkpoint();
+  }
+  if (dist) {
+    dist->finish();  // every rank got here: the others may leave, rank 0 writes and evaluates
+    if (!lead) {
+      result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+      return result;
+    }
+  }
+  if (!config.dump_parameters.empty()) {
+    std::vector<Tensor> flat;
+    for (const Tensor& p : params) flat.push_back(p.detach().reshape({-1}).to(torch::kFloat32));
+    const Tensor all = torch::cat(flat).contiguous();
+    io::write_npy<float>(config.dump_parameters, all.data_ptr<float>(), {all.numel()});
   }
   if (!result.stopped_on_nan) {
     write_checkpoint();
