@@ -83,10 +83,26 @@ TEST_CASE("eval depth: metrics of one image by hand, median scaling and the cap"
   CHECK(r.all.rmse_log == Approx(std::log(2.0) * std::sqrt(2.0 / 3.0)));
   CHECK(r.all.a1 == Approx(1.0 / 3));
   CHECK(r.all.a3 == Approx(1.0 / 3));  // ratio 2 > 1.25^3 = 1.953
+  CHECK(r.all.log_ratio == Approx(std::log(2.0)));  // log(4/2), log(4/4), log(16/8): median log 2
   CHECK(r.subset("object").abs_rel == Approx(1.0));
   CHECK(r.subset("object").pixels == 1);
+  CHECK(r.subset("object").log_ratio == Approx(std::log(2.0)));
   CHECK(r.scales == std::vector<double>{4.0});
   CHECK_THROWS_WITH(r.subset("moving"), Catch::Contains("'moving'"));
+}
+
+TEST_CASE("eval depth: the log ratio is signed, the mean over images of each image's median", "[eval]") {
+  DepthEvalOptions o = no_crop();
+  o.scaling = DepthScaling::none;
+  for (const DepthAveraging averaging : {DepthAveraging::per_image, DepthAveraging::pooled}) {
+    o.averaging = averaging;
+    DepthEvaluator ev(o);
+    // Image 1: four pixels, log ratios 0, 0, log 2, log 2 -> median (even count) log 2 / 2.
+    ev.add(row(std::vector<double>{1, 2, 8, 16}), row(std::vector<double>{1, 2, 4, 8}));
+    // Image 2: three pixels placed twice too near -> median -log 2.
+    ev.add(row(std::vector<double>{1, 2, 3}), row(std::vector<double>{2, 4, 6}));
+    CHECK(ev.result().all.log_ratio == Approx((0.5 * std::log(2.0) - std::log(2.0)) / 2));
+  }
 }
 
 TEST_CASE("eval depth: given scale, no scaling, no clamp", "[eval]") {

@@ -7,8 +7,10 @@
 // predicted translations with the true ones (check_motion, StepLog's *_motion_* columns).
 #include <algorithm>
 #include <chrono>
+#include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -17,6 +19,7 @@
 #include <stdexcept>
 #include <thread>
 
+#include <fcntl.h>
 #include <malloc.h>
 #include <unistd.h>
 
@@ -319,6 +322,16 @@ std::string model_signature(const TrainConfig& c) {
   return os.str();
 }
 
+// fsync(2) of a file or a directory; an error names the path.
+void sync_to_disk(const std::string& path, bool directory) {
+  const int fd = ::open(path.c_str(), directory ? (O_RDONLY | O_DIRECTORY) : O_RDONLY);
+  if (fd < 0) throw std::runtime_error("cannot open '" + path + "' to sync it to disk: " + std::strerror(errno));
+  const int rc = ::fsync(fd);
+  const int err = errno;
+  ::close(fd);
+  if (rc != 0) throw std::runtime_error("cannot sync '" + path + "' to disk: " + std::strerror(err));
+}
+
 void save_checkpoint(const std::string& path, const TrainConfig& c, Model& model, torch::optim::Adam& optim,
                      const TrainState& st) {
   torch::serialize::OutputArchive ar, m, o;
@@ -337,7 +350,11 @@ void save_checkpoint(const std::string& path, const TrainConfig& c, Model& model
   ar.write("torch_rng", at::detail::getDefaultCPUGenerator().get_state(), true);
   const std::string tmp = path + ".tmp";
   ar.save_to(tmp);
+  // Durable as well as atomic: the new file's data reaches the disk before the rename, and the
+  // rename before we go on, so a power loss leaves the old or the new checkpoint, never an empty one.
+  sync_to_disk(tmp, false);
   fs::rename(tmp, path);  // atomic on POSIX: a reader sees the old or the new file, never half of one
+  sync_to_disk(fs::path(path).parent_path().empty() ? "." : fs::path(path).parent_path().string(), true);
 }
 
 int64_t read_int(torch::serialize::InputArchive& ar, const char* key) {
@@ -824,6 +841,7 @@ TrainResult train_model(const TrainConfig& config) {
         result.eval.odometry = evaluate_odometry(model, data.eval_sequences());
         result.evaluated = true;
         write_text_file(join_path(config.out, "eval.json"), eval_json(result.eval) + "\n");
+        write_text_file(join_path(config.out, "eval_constant.json"), eval_json(result.eval_constant) + "\n");
         const std::string table = format_metrics_table(result.eval);
         write_text_file(join_path(config.out, "eval.txt"), table);
         if (dc.verbose) {

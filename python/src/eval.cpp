@@ -70,7 +70,7 @@ py::dict sim_dict(const Similarity& s) {
 
 py::dict metrics_dict(const DepthMetrics& m) {
   return py::dict("abs_rel"_a = m.abs_rel, "sq_rel"_a = m.sq_rel, "rmse"_a = m.rmse, "rmse_log"_a = m.rmse_log,
-                  "a1"_a = m.a1, "a2"_a = m.a2, "a3"_a = m.a3, "images"_a = m.images, "pixels"_a = m.pixels);
+                  "a1"_a = m.a1, "a2"_a = m.a2, "a3"_a = m.a3, "log_ratio"_a = m.log_ratio, "images"_a = m.images, "pixels"_a = m.pixels);
 }
 
 /// A sequence of (H, W) arrays from a list of them or an (N, H, W) array.

@@ -38,6 +38,7 @@ def test_depth_metrics_by_hand_and_options():
     g, p = gt[valid], pred[valid] * np.median(gt[valid]) / np.median(pred[valid])
     assert r["all"]["sq_rel"] == pytest.approx(np.mean((p - g) ** 2 / g))
     assert r["all"]["rmse_log"] == pytest.approx(np.sqrt(np.mean((np.log(p) - np.log(g)) ** 2)))
+    assert r["all"]["log_ratio"] == pytest.approx(np.median(np.log(p / g)))
     # Defaults: the Garg crop; float32 and an (N, H, W) stack work too.
     rng = np.random.default_rng(0)
     G = rng.uniform(1, 50, size=(3, 20, 30)).astype(np.float32)

@@ -12,8 +12,11 @@
 //        AbsRel = mean |p - g| / g        SqRel = mean (p - g)^2 / g
 //        RMSE = sqrt(mean (p - g)^2)      RMSE log = sqrt(mean (log p - log g)^2)
 //        delta_k = fraction with max(p / g, g / p) < 1.25^k, k = 1, 2, 3;
+//        log ratio = median log(p / g): signed, > 0 where the subset is placed too far relative to
+//        the image's scale, < 0 too near (not in the paper's tables; it says where an error lies);
 //   5. averaged over images (per_image: each metric per image, then the mean over the images with
-//      pixels of the subset, as eval_depth.py) or pooled (every pixel of every image counted once).
+//      pixels of the subset, as eval_depth.py) or pooled (every pixel of every image counted once;
+//      the log ratio stays the mean of the per-image medians, so that no pixel list is kept).
 // DepthScaling::batch_first_median reproduces the released training code's validation metric,
 // which scales every image of a batch by its first image's median ratio (docs/conventions.md,
 // "Pitfalls of the released code"): not a protocol, kept to compare against its logs.
@@ -37,6 +40,7 @@ namespace insta_dm::eval {
 /// The seven metrics of the paper's Table 4 over one subset of pixels.
 struct DepthMetrics {
   double abs_rel = 0, sq_rel = 0, rmse = 0, rmse_log = 0, a1 = 0, a2 = 0, a3 = 0;
+  double log_ratio = 0;     ///< mean over the images of the median of log(p / g) (signed)
   std::int64_t images = 0;  ///< images that had pixels of this subset
   std::int64_t pixels = 0;  ///< pixels of this subset over all images
 };
@@ -151,6 +155,9 @@ class DepthMetricSums {
       s[5] += r < 1.25 * 1.25;
       s[6] += r < 1.25 * 1.25 * 1.25;
     }
+    std::vector<double> log_ratio(p.size());
+    for (std::size_t i = 0; i < p.size(); ++i) log_ratio[i] = std::log(p[i] / g[i]);
+    log_ratio_ += median(log_ratio);
     const double n = static_cast<double>(p.size());
     image_[0] += s[0] / n;
     image_[1] += s[1] / n;
@@ -167,6 +174,7 @@ class DepthMetricSums {
     m.images = images_;
     m.pixels = pixels_;
     if (images_ == 0) return m;
+    m.log_ratio = log_ratio_ / static_cast<double>(images_);
     if (averaging == DepthAveraging::per_image) {
       const double n = static_cast<double>(images_);
       m.abs_rel = image_[0] / n, m.sq_rel = image_[1] / n, m.rmse = image_[2] / n, m.rmse_log = image_[3] / n;
@@ -181,7 +189,7 @@ class DepthMetricSums {
   }
 
  private:
-  double image_[7] = {0, 0, 0, 0, 0, 0, 0}, pooled_[7] = {0, 0, 0, 0, 0, 0, 0};
+  double image_[7] = {0, 0, 0, 0, 0, 0, 0}, pooled_[7] = {0, 0, 0, 0, 0, 0, 0}, log_ratio_ = 0;
   std::int64_t images_ = 0, pixels_ = 0;
 };
 
@@ -372,8 +380,8 @@ inline std::string depth_metrics_json(const DepthMetrics& m) {
   char buf[512];
   std::snprintf(buf, sizeof buf,
                 "{\"abs_rel\": %.6g, \"sq_rel\": %.6g, \"rmse\": %.6g, \"rmse_log\": %.6g, \"a1\": %.6g, \"a2\": %.6g, "
-                "\"a3\": %.6g, \"images\": %lld, \"pixels\": %lld}",
-                m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3, static_cast<long long>(m.images),
+                "\"a3\": %.6g, \"log_ratio\": %.6g, \"images\": %lld, \"pixels\": %lld}",
+                m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3, m.log_ratio, static_cast<long long>(m.images),
                 static_cast<long long>(m.pixels));
   return buf;
 }
