@@ -72,7 +72,8 @@ struct TrainConfig {
                                    ///< seeded by (seed, e), dealt to the ranks round-robin; per-sample
                                    ///< augmentation seeds), "auto": shuffle for one process, epoch for several
   std::string batch_norm = "batch";  ///< "batch": batch statistics of each process's own batch (DDP's
-                                     ///< default); "frozen": BatchNorm layers in eval mode (running statistics)
+                                     ///< default); "sync": of all processes' batches together (one process:
+                                     ///< the same as "batch"); "frozen": BatchNorm layers in eval mode
   std::string out = "out/train";  ///< run folder: log.csv, checkpoint.pt, pictures/, eval.json
   Options options = Options::paper();
   Variant variant = Variant::full;

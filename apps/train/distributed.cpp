@@ -1,6 +1,8 @@
 // apps/train/distributed.cpp: see distributed.hpp. The one translation unit with c10d's headers.
 #include "distributed.hpp"
 
+#include "nets.hpp"
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -98,6 +100,7 @@ struct Distributed::Impl {
   bool stop = false;
   double comm_seconds = 0;
   std::int64_t collectives = 0;
+  bool sync_batch_norm = false;
 
   std::chrono::milliseconds timeout() const {
     return std::chrono::milliseconds(static_cast<std::int64_t>(cfg.timeout_s * 1000.0));
@@ -274,6 +277,7 @@ Distributed::Distributed(const DistConfig& config) : config_(config), impl_(std:
 }
 
 Distributed::~Distributed() {
+  if (impl_ && impl_->sync_batch_norm) set_batch_norm_hook(nullptr);
   if (impl_) impl_->stop_heartbeat();
 }
 
@@ -420,6 +424,65 @@ std::int64_t Distributed::check_replicas(const std::vector<torch::Tensor>& tenso
   return h;
 }
 
+// Synchronised BatchNorm: y = (x - mean) / sqrt(var + eps) w + b with mean and (biased) var over
+// the N pixels of every rank's batch; in backward, with the upstream gradients' sums over all ranks,
+// dx = w / sqrt(var + eps) (dy - sum(dy) / N - xhat sum(dy xhat) / N) (torch.nn.SyncBatchNorm's).
+// dw, db stay this rank's: average_gradients averages them with the other parameters.
+struct SyncBatchNormFunction : torch::autograd::Function<SyncBatchNormFunction> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& x, const torch::Tensor& weight,
+                               const torch::Tensor& bias, torch::nn::BatchNorm2dImpl* bn, Distributed::Impl* m) {
+    const int64_t C = x.size(1);
+    std::vector<torch::Tensor> stats{torch::cat({x.sum({0, 2, 3}, false, torch::kFloat64),
+                                                 x.square().sum({0, 2, 3}, false, torch::kFloat64),
+                                                 torch::full({1}, double(x.numel() / C), torch::kFloat64)})};
+    m->wait(m->pg->allreduce(stats), "synchronised BatchNorm");
+    const double N = stats[0][2 * C].item<double>();
+    const torch::Tensor mean = stats[0].narrow(0, 0, C) / N;
+    const torch::Tensor var = (stats[0].narrow(0, C, C) / N - mean * mean).clamp_min(0);
+    const auto& o = bn->options;
+    if (o.track_running_stats()) {
+      bn->num_batches_tracked += 1;
+      const double momentum = o.momentum() ? *o.momentum() : 1.0 / bn->num_batches_tracked.item<double>();
+      bn->running_mean.mul_(1 - momentum).add_(mean.to(x.scalar_type()), momentum);
+      bn->running_var.mul_(1 - momentum).add_((var * (N / std::max(N - 1, 1.0))).to(x.scalar_type()), momentum);
+    }
+    const torch::Tensor invstd = (var + o.eps()).rsqrt().to(x.scalar_type()).view({1, C, 1, 1});
+    const torch::Tensor xhat = (x - mean.to(x.scalar_type()).view({1, C, 1, 1})) * invstd;
+    ctx->save_for_backward({xhat, weight, invstd});
+    ctx->saved_data["N"] = N;
+    ctx->saved_data["impl"] = static_cast<int64_t>(reinterpret_cast<std::intptr_t>(m));
+    if (!weight.defined()) return xhat;
+    return xhat * weight.view({1, C, 1, 1}) + bias.view({1, C, 1, 1});
+  }
+
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    const auto saved = ctx->get_saved_variables();
+    const torch::Tensor &xhat = saved[0], &weight = saved[1], &invstd = saved[2];
+    const torch::Tensor dy = grads[0];
+    const double N = ctx->saved_data["N"].toDouble();
+    auto* m = reinterpret_cast<Distributed::Impl*>(static_cast<std::intptr_t>(ctx->saved_data["impl"].toInt()));
+    const int64_t C = xhat.size(1);
+    const torch::Tensor db = dy.sum({0, 2, 3}), dw = (dy * xhat).sum({0, 2, 3});
+    std::vector<torch::Tensor> sums{torch::cat({db, dw}).to(torch::kFloat64)};
+    m->wait(m->pg->allreduce(sums), "synchronised BatchNorm (backward)");
+    const torch::Tensor mean_dy = (sums[0].narrow(0, 0, C) / N).to(dy.scalar_type()).view({1, C, 1, 1});
+    const torch::Tensor mean_dy_xhat = (sums[0].narrow(0, C, C) / N).to(dy.scalar_type()).view({1, C, 1, 1});
+    const torch::Tensor scale = weight.defined() ? weight.view({1, C, 1, 1}) * invstd : invstd;
+    const torch::Tensor dx = scale * (dy - mean_dy - xhat * mean_dy_xhat);
+    return {dx, weight.defined() ? dw : torch::Tensor(), weight.defined() ? db : torch::Tensor(), torch::Tensor(),
+            torch::Tensor()};
+  }
+};
+
+void Distributed::synchronise_batch_norm() {
+  Impl* m = impl_.get();
+  set_batch_norm_hook([m](torch::nn::BatchNorm2dImpl& bn, const torch::Tensor& x) {
+    return SyncBatchNormFunction::apply(x, bn.weight, bn.bias, &bn, m);
+  });
+  impl_->sync_batch_norm = true;
+}
+
 void Distributed::finish() {
   Impl& m = *impl_;
   m.stop_heartbeat();
@@ -449,6 +512,7 @@ std::vector<double> Distributed::sum(const std::vector<double>& v, const char*) 
 std::int64_t Distributed::average_gradients(const std::vector<torch::Tensor>&, const std::vector<bool>&) { return 0; }
 std::int64_t Distributed::check_replicas(const std::vector<torch::Tensor>& t, std::int64_t) { return parameter_checksum(t); }
 void Distributed::finish() {}
+void Distributed::synchronise_batch_norm() {}
 double Distributed::take_communication_seconds() { return 0; }
 
 #endif

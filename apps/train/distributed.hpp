@@ -5,6 +5,7 @@
 //   - parameters and buffers (p_h included: it is a parameter) broadcast from rank 0;
 //   - after backward, the gradients flattened into buckets of about DistConfig::bucket_mb,
 //     all-reduced (sum) and divided by world_size, so every rank applies the same Adam step;
+//   - optionally, BatchNorm statistics over all ranks (synchronise_batch_norm);
 //   - every collective bounded by DistConfig::timeout_s; a heartbeat per rank in the store names
 //     the rank that died or hangs when a collective fails.
 // The training step itself stays examples/train's (step.hpp); only trainer.cpp calls this.
@@ -60,6 +61,12 @@ class Distributed {
   /// the step. Returns it.
   std::int64_t check_replicas(const std::vector<torch::Tensor>& tensors, std::int64_t step);
 
+  /// --batch-norm sync: from now on until destruction every BatchNorm layer of the networks in
+  /// training mode normalises by the mean and variance of all ranks' batches together (one
+  /// all-reduce of per-channel sums in forward, one in backward), as torch.nn.SyncBatchNorm; the
+  /// running statistics are updated alike on every rank.
+  void synchronise_batch_norm();
+
   /// All ranks reach this point (the end of training) and stop their heartbeats.
   void finish();
 
@@ -68,6 +75,7 @@ class Distributed {
 
  private:
   struct Impl;
+  friend struct SyncBatchNormFunction;
   DistConfig config_;
   std::unique_ptr<Impl> impl_;
 };

@@ -146,8 +146,9 @@ void add_train_options(CLI::App* app, Cli& c) {
       ->check(CLI::IsMember({"auto", "shuffle", "epoch"}))
       ->capture_default_str();
   app->add_option("--batch-norm", t.batch_norm,
-                  "batch: each process's batch statistics (DDP's default); frozen: running statistics (eval mode)")
-      ->check(CLI::IsMember({"batch", "frozen"}))
+                  "batch: each process's batch statistics (DDP's default); sync: the statistics of all processes' "
+                  "batches (SyncBatchNorm); frozen: running statistics (eval mode)")
+      ->check(CLI::IsMember({"batch", "sync", "frozen"}))
       ->capture_default_str();
 }
 

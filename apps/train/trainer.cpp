@@ -612,8 +612,8 @@ void validate(const TrainConfig& c) {
   if (c.sampler == "shuffle" && c.dist.world_size > 1)
     bad("--sampler shuffle is one process's order; with --world-size " + std::to_string(c.dist.world_size) +
         " use --sampler epoch (the default)");
-  if (c.batch_norm != "batch" && c.batch_norm != "frozen")
-    bad("--batch-norm must be 'batch' or 'frozen', got '" + c.batch_norm + "'");
+  if (c.batch_norm != "batch" && c.batch_norm != "frozen" && c.batch_norm != "sync")
+    bad("--batch-norm must be 'batch', 'sync' or 'frozen', got '" + c.batch_norm + "'");
 }
 
 /// The sampler a checkpoint was written with ("shuffle" for those written before it was recorded).
@@ -785,6 +785,7 @@ TrainResult train_model(const TrainConfig& config) {
   if (config.dist.world_size > 1) {
     dist = std::make_unique<Distributed>(config.dist);
     dist->check_same_options("options", options_fingerprint(config));
+    if (config.batch_norm == "sync") dist->synchronise_batch_norm();  // one process: "sync" is "batch"
   }
   const int rank = dist ? dist->rank() : 0, world = dist ? dist->world_size() : 1;
   const bool lead = rank == 0;

@@ -36,6 +36,20 @@ void init_kaiming(torch::nn::Module& m) {
 
 torch::Tensor normalize_image(const torch::Tensor& image) { return (image - kImageMean) / kImageStd; }
 
+namespace {
+BatchNormHook& batch_norm_hook() {
+  static BatchNormHook hook;
+  return hook;
+}
+}  // namespace
+
+void set_batch_norm_hook(BatchNormHook hook) { batch_norm_hook() = std::move(hook); }
+
+torch::Tensor batch_norm(torch::nn::BatchNorm2d& bn, const torch::Tensor& x) {
+  const BatchNormHook& hook = batch_norm_hook();
+  return hook && bn->is_training() ? hook(*bn, x) : bn(x);
+}
+
 BasicBlockImpl::BasicBlockImpl(int64_t in, int64_t out, int64_t stride) {
   conv1 = register_module("conv1", conv(in, out, 3, stride, 1, false));
   bn1 = register_module("bn1", torch::nn::BatchNorm2d(out));
@@ -48,9 +62,9 @@ BasicBlockImpl::BasicBlockImpl(int64_t in, int64_t out, int64_t stride) {
 }
 
 torch::Tensor BasicBlockImpl::forward(const torch::Tensor& x) {
-  torch::Tensor y = torch::relu(bn1(conv1(x)));
-  y = bn2(conv2(y));
-  const torch::Tensor skip = down_conv ? down_bn(down_conv(x)) : x;
+  torch::Tensor y = torch::relu(batch_norm(bn1, conv1(x)));
+  y = batch_norm(bn2, conv2(y));
+  const torch::Tensor skip = down_conv ? batch_norm(down_bn, down_conv(x)) : x;
   return torch::relu(y + skip);
 }
 
@@ -69,7 +83,7 @@ ResNet18EncoderImpl::ResNet18EncoderImpl() {
 
 std::vector<torch::Tensor> ResNet18EncoderImpl::forward(const torch::Tensor& x) {
   std::vector<torch::Tensor> f;
-  f.push_back(torch::relu(bn1(conv1(x))));
+  f.push_back(torch::relu(batch_norm(bn1, conv1(x))));
   f.push_back(layer1->forward(F::max_pool2d(f.back(), F::MaxPool2dFuncOptions(3).stride(2).padding(1))));
   f.push_back(layer2->forward(f.back()));
   f.push_back(layer3->forward(f.back()));

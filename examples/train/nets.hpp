@@ -14,6 +14,7 @@
 // in the released code, which masks normalised images).
 #pragma once
 
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -60,6 +61,14 @@ struct PoseNetImpl : torch::nn::Module {
   torch::nn::Conv2d pose_pred{nullptr};
 };
 TORCH_MODULE(PoseNet);
+
+/// The BatchNorm layers of the networks (the DepthNet's encoder) in training mode call this hook
+/// instead of their own forward while one is installed: data-parallel training's synchronised
+/// BatchNorm (apps/train/distributed.hpp). None is installed by default; empty removes it.
+using BatchNormHook = std::function<torch::Tensor(torch::nn::BatchNorm2dImpl&, const torch::Tensor&)>;
+void set_batch_norm_hook(BatchNormHook hook);
+/// bn(x), or the hook's result (see set_batch_norm_hook).
+torch::Tensor batch_norm(torch::nn::BatchNorm2d& bn, const torch::Tensor& x);
 
 /// The input normalisation of every network: (x - kImageMean) / kImageStd.
 inline constexpr double kImageMean = 0.45, kImageStd = 0.225;

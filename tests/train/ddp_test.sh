@@ -2,7 +2,8 @@
 # Data-parallel training of insta_dm_train (apps/train/distributed.hpp) on loopback, each part
 # starting and stopping its own processes, every wait bounded:
 #   equivalence  2 processes x batch 2 reach the parameters of 1 process x batch 4 on the same
-#                samples; the ranks' checksums agree after every step (distributed.csv)
+#                samples (frozen and synchronised BatchNorm); the ranks' checksums agree after
+#                every step (distributed.csv)
 #   faults       a rank killed (SIGKILL) or hung (SIGSTOP) mid-run ends the other within the
 #                timeout, with a message that names it; rank 0 killed: rank 1 names it
 #   config       rank >= world size, an unreachable master, options that differ between ranks
@@ -21,10 +22,14 @@
 # variance, cancels). The max norm is that of the few weights whose gradient is near 0, where
 # Adam's sign-like step turns rounding into up to lr per step: it is bounded by 0.1 (measured 2e-3
 # and 1.5e-2). A resumed run is bitwise the uninterrupted one at the same world size. BatchNorm is frozen (--batch-norm frozen) and the loss per-sample (the
-# supervised depth loss, a mean over images): with batch statistics, or the self-supervised
-# objective's means over the valid pixels and instances of a batch, 2 x 2 is not 1 x 4 (see
-# apps/train/README.md). The self-supervised objective with batch statistics is run too, for the
-# checksums alone.
+# supervised depth loss, a mean over images): with per-process batch statistics, or the
+# self-supervised objective's means over the valid pixels and instances of a batch, 2 x 2 is not
+# 1 x 4 (see apps/train/README.md). Synchronised BatchNorm (--batch-norm sync) is compared with
+# 1 x 4 in training mode: measured RMS 5.6e-4 against 0.70 for per-process statistics (its
+# statistics are summed in double, native BatchNorm's in float, and Adam turns that rounding into
+# up to lr per step in the weights whose gradient is near 0: max 0.44); the test asserts RMS
+# <= 1e-2 and > 0.1 for the control. The self-supervised objective with synchronised BatchNorm is
+# run too, for the checksums.
 set -euo pipefail
 MODE=$1 TRAIN=$2 WORK=$3/$1 LAUNCH=$4
 rm -rf "$WORK" && mkdir -p "$WORK"
@@ -86,9 +91,23 @@ a, b = ([float(r['loss']) for r in csv.DictReader(open(p))] for p in sys.argv[1:
 print('losses 1x4', a, '2x2', b)
 sys.exit(0 if len(a) == len(b) == 2 and all(abs(x - y) <= 1e-5 * abs(x) for x, y in zip(a, b)) else 1)
 EOF
-  # The self-supervised objective (variant full), BatchNorm of each process's batch: the
-  # replicas stay identical (a checksum mismatch would end the run), rank 0 alone writes.
-  launch 2 "$TRAIN" train "${opts[@]}" --steps 2 --batch-size 1 --out "$WORK/full" >/dev/null 2>"$WORK/full.txt" ||
+  # Synchronised BatchNorm (--batch-norm sync) against 1 x 4 with BatchNorm in training mode: the
+  # statistics of the same 12 images; per-process statistics (--batch-norm batch) as the control.
+  bn=(--supervised-depth --steps 2)
+  "$TRAIN" train "${opts[@]}" "${bn[@]}" --batch-size 4 --sampler epoch --out "$WORK/one_bn" \
+    --dump-parameters "$WORK/one_bn.npy" >/dev/null 2>&1 || fail "1 x 4 with BatchNorm failed"
+  for mode in sync batch; do
+    launch 2 "$TRAIN" train "${opts[@]}" "${bn[@]}" --batch-size 2 --batch-norm $mode --out "$WORK/$mode" \
+      --dump-parameters "$WORK/$mode.npy" >/dev/null 2>"$WORK/$mode.txt" || fail "2 x 2 --batch-norm $mode failed: $(tail -3 "$WORK/$mode.txt")"
+  done
+  read -r rms_sync max_sync < <(compare "$WORK/sync.npy" "$WORK/one_bn.npy" "$WORK/init.npy")
+  read -r rms_batch max_batch < <(compare "$WORK/batch.npy" "$WORK/one_bn.npy" "$WORK/init.npy")
+  echo "BatchNorm in training mode, |2x2 - 1x4| / |1x4 - initial|: sync RMS $rms_sync (max $max_sync), per process RMS $rms_batch (max $max_batch)"
+  python3 -c "import sys; sys.exit(0 if $rms_sync <= 1e-2 and $rms_batch > 0.1 else 1)" ||
+    fail "synchronised BatchNorm: RMS $rms_sync (tolerance 1e-2), per process $rms_batch (must exceed 0.1)"
+  # The self-supervised objective (variant full) with synchronised BatchNorm: the replicas stay
+  # identical (a checksum mismatch would end the run), rank 0 alone writes.
+  launch 2 "$TRAIN" train "${opts[@]}" --steps 2 --batch-size 1 --batch-norm sync --out "$WORK/full" >/dev/null 2>"$WORK/full.txt" ||
     fail "2 x 1 of the full variant failed: $(tail -3 "$WORK/full.txt")"
   check_dist_csv "$WORK/full/distributed.csv" 2
   [[ $(($(wc -l <"$WORK/full/log.csv") - 1)) -eq 2 ]] || fail "log.csv of the full variant: not 2 rows"
