@@ -423,12 +423,6 @@ torch::serialize::InputArchive open_checkpoint(const std::string& path) {
   return ar;
 }
 
-std::string checkpoint_sampler(const std::string& path) {
-  auto ar = open_checkpoint(path);
-  c10::IValue v;
-  return ar.try_read("sampler", v) && v.isString() ? v.toStringRef() : std::string("shuffle");
-}
-
 // Runs `read` on an opened checkpoint; a missing or corrupt entry becomes an error naming the file.
 template <class F>
 auto read_checkpoint_entries(const std::string& path, F&& read) {
@@ -616,9 +610,6 @@ void validate(const TrainConfig& c) {
     bad("--batch-norm must be 'batch', 'sync' or 'frozen', got '" + c.batch_norm + "'");
 }
 
-/// The sampler a checkpoint was written with ("shuffle" for those written before it was recorded).
-std::string checkpoint_sampler(const std::string& path);
-
 /// --batch-norm frozen: every BatchNorm layer in eval mode (its running statistics; no update).
 void apply_batch_norm_mode(Model& model, const std::string& mode) {
   if (mode != "frozen") return;
@@ -789,10 +780,9 @@ TrainResult train_model(const TrainConfig& config) {
   }
   const int rank = dist ? dist->rank() : 0, world = dist ? dist->world_size() : 1;
   const bool lead = rank == 0;
-  std::string sampler = config.sampler;
-  if (sampler == "auto")
-    sampler = world > 1 || (config.resume && fs::is_regular_file(ckpt) && checkpoint_sampler(ckpt) == "epoch") ? "epoch"
-                                                                                                              : "shuffle";
+  // "auto": epoch for several processes; for one, shuffle, or a resumed checkpoint's sampler.
+  std::string sampler = config.sampler != "auto" ? config.sampler : world > 1 ? "epoch" : "shuffle";
+  const bool sampler_from_checkpoint = config.sampler == "auto" && world == 1;
 
   DataConfig dc = config.data;
   dc.load_depth = config.oracle_depth || config.supervised_depth;
@@ -830,6 +820,7 @@ TrainResult train_model(const TrainConfig& config) {
   if (config.resume) {
     if (fs::is_regular_file(ckpt)) {
       st = load_checkpoint(ckpt, config, model, optim);
+      if (sampler_from_checkpoint) sampler = st.sampler;
       if (st.sampler != sampler)
         throw std::invalid_argument("checkpoint '" + ckpt + "' was written with --sampler " + st.sampler +
                                     ", this run has --sampler " + sampler +

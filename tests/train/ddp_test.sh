@@ -202,15 +202,16 @@ config)
   ;;
 
 resume)
-  run1() { "$TRAIN" train "${opts[@]}" "${sup[@]}" --sampler epoch "$@" >/dev/null 2>"$WORK/err.txt" || fail "'$*' failed: $(tail -3 "$WORK/err.txt")"; }
+  run1() { "$TRAIN" train "${opts[@]}" "${sup[@]}" "$@" >/dev/null 2>"$WORK/err.txt" || fail "'$*' failed: $(tail -3 "$WORK/err.txt")"; }
   run2() { launch 2 "$TRAIN" train "${opts[@]}" "${sup[@]}" "$@" >/dev/null 2>"$WORK/err.txt" || fail "2 processes '$*' failed: $(tail -3 "$WORK/err.txt")"; }
   run1 --steps 0 --out "$WORK/init" --dump-parameters "$WORK/init.npy"
-  run1 --steps 3 --batch-size 2 --out "$WORK/ref" --dump-parameters "$WORK/ref.npy"
-  # 2 x 1 for 2 steps, then 1 x 2 to step 3 (global batch 2 throughout).
+  run1 --steps 3 --batch-size 2 --sampler epoch --out "$WORK/ref" --dump-parameters "$WORK/ref.npy"
+  # 2 x 1 for 2 steps, then 1 x 2 to step 3 (global batch 2 throughout; one process with
+  # --sampler auto continues the checkpoint's epoch order).
   run2 --steps 2 --batch-size 1 --out "$WORK/a"
   run1 --steps 3 --batch-size 2 --out "$WORK/a" --resume --dump-parameters "$WORK/a.npy"
-  # 1 x 2 for 1 step, then 2 x 1 to step 3 (the sampler is read from the checkpoint).
-  run1 --steps 1 --batch-size 2 --out "$WORK/b"
+  # 1 x 2 for 1 step, then 2 x 1 to step 3.
+  run1 --steps 1 --batch-size 2 --sampler epoch --out "$WORK/b"
   run2 --steps 3 --batch-size 1 --out "$WORK/b" --resume --dump-parameters "$WORK/b.npy"
   for x in a b; do
     [[ $(($(wc -l <"$WORK/$x/log.csv") - 1)) -eq 3 ]] || fail "$x/log.csv: not 3 rows"
