@@ -6,6 +6,7 @@
 #
 #   --time SECONDS  libFuzzer's -max_total_time per target (default 5; what CI runs)
 #   --runs N        -runs=N instead of a time (exactly N inputs per target)
+#   --jobs J        build jobs, and targets fuzzed at a time (default INSTA_DM_JOBS or 2)
 #   --keep-corpus DIR  keep each target's grown corpus in DIR/<name>/ (for long runs, README.md)
 #   NAME...         only these targets (fuzz_NAME), default all
 # Exit status 1 if a target crashed (the input is saved under BUILD/artifacts/<name>/).
@@ -49,12 +50,12 @@ trap 'rm -rf "$scratch"' EXIT
 export INSTA_DM_FUZZ_TMP="$scratch"
 limit=(-max_total_time="$time_s")
 [[ -n "$runs" ]] && limit=(-runs="$runs")
-failed=0
-for n in "${names[@]}"; do
+# One target; its status line when it ends. JOBS targets run at a time.
+run_one() {
+  local n="$1" corpus seeds=() log start execs
   corpus="$scratch/corpus_$n"
   [[ -n "$keep" ]] && corpus="$keep/$n"
   mkdir -p "$corpus" "$build/artifacts/$n"
-  seeds=()
   [[ -d "$here/corpus/$n" ]] && seeds=("$here/corpus/$n")
   log="$build/fuzz_$n.log"
   start=$SECONDS
@@ -65,9 +66,22 @@ for n in "${names[@]}"; do
     execs="$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)"
     printf 'fuzz_%-16s ok   %10s executions in %3d s\n' "$n" "${execs:-?}" "$((SECONDS - start))"
   else
-    failed=1
-    printf 'fuzz_%-16s FAILED (log: %s, input under %s)\n' "$n" "$log" "$build/artifacts/$n/"
-    tail -40 "$log"
+    printf 'fuzz_%-16s FAILED (log: %s, input under %s)\n%s\n' "$n" "$log" "$build/artifacts/$n/" "$(tail -40 "$log")"
+    return 1
   fi
+}
+failed=0
+running=0
+for n in "${names[@]}"; do
+  if [[ $running -ge $jobs ]]; then
+    wait -n || failed=1
+    running=$((running - 1))
+  fi
+  run_one "$n" &
+  running=$((running + 1))
+done
+while [[ $running -gt 0 ]]; do
+  wait -n || failed=1
+  running=$((running - 1))
 done
 exit $failed
