@@ -108,8 +108,10 @@ insta_dm_meson_test() {  # insta_dm_meson_test asan|plain
 # torch.autograd.gradcheck of the instance-wise synthesis and of the whole objective: ~80% of the
 # suite's time under ASan (220 of 277 s on a busy 2-core machine), the same forward and backward
 # code that the parity tests (test_parity_instance, _objective, _training_objective) run here and
-# test_objective's finite differences run in the meson stage. They run in the main suite.
-INSTA_DM_ASAN_PYTHON_DESELECT="not (instance_wise_synthesis_gradcheck or pair_detached_defaults or objective_gradcheck)"
+# test_objective's finite differences run in the meson stage. They run in the main suite, and so
+# does test_ddp (two spawned torch.distributed processes: the Functions it calls run here in the
+# other tests).
+INSTA_DM_ASAN_PYTHON_DESELECT="not (instance_wise_synthesis_gradcheck or pair_detached_defaults or objective_gradcheck or ddp_two_processes)"
 insta_dm_asan_python_build() {
   insta_dm_san_configure build-asan "$INSTA_DM_ASAN_FLAGS" -DINSTA_DM_BUILD_PYTHON=ON &&
     cmake --build build-asan -j "$INSTA_DM_JOBS" --target insta_dm_python
