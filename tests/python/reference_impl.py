@@ -415,4 +415,40 @@ def height_loss(depth, masks, K, height_prior, opt, with_count=False):
     return (loss, len(terms)) if with_count else loss
 
 
+def objective(images, depths, masks, egos, objs, K, p_h, opt, eps=None, ambiguity=True):
+    """Paper eq. 1 for a pair of frames (objective.hpp's Objective): for both directions d (source
+    d, target 1 - d) the forward warp (stage A), mask rounding, instance-wise reconstruction
+    (stage B) and the five terms, each a mean (L_r, L_g over the two directions, L_s over the two
+    frames, L_t and L_h over the instances they count). images, depths, masks, egos
+    (P_{1->2}, P_{2->1}), objs (the object motions of each direction): lists of two.
+    Returns (terms, total, directions) with directions a list of (source, forward warp dict,
+    rounded warped masks, stage B's sample coordinates) for a caller's stability checks."""
+    terms = dict(reconstruction=0, geometric=0, smoothness=0, translation=0, height=0)
+    t_count, h_count = 0, 0
+    directions = []
+    for d in range(2):
+        src, tgt = d, 1 - d
+        bg = background_mask(masks[0], masks[1])
+        fw = forward_warp(images[src], depths[src], egos[src], K, masks[src], opt, eps=eps, ambiguity=ambiguity)
+        wm = round_mask(fw["masks"], opt["mask_rounding"]).detach()
+        rec, valid, incons, weight, prop, coords = instance_reconstruction(
+            images[src], depths[src], depths[tgt], bg, egos[tgt], fw["warped"], fw["depth"], wm, objs[d], K, opt)
+        directions.append((src, fw, wm, coords))
+        terms["reconstruction"] = terms["reconstruction"] + reconstruction_loss(images[tgt], rec, weight, valid, opt) / 2
+        terms["geometric"] = terms["geometric"] + geometric_consistency_loss(incons, valid) / 2
+        terms["smoothness"] = terms["smoothness"] + smoothness_loss(depths[d], images[d], opt) / 2
+        # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t
+        terms["translation"] = terms["translation"] + translation_prior_loss(
+            objs[d][..., :3], depths[tgt], masks[tgt], fw["depth"], wm, K, opt)
+        t_count += translation_prior_count(wm, masks[tgt])
+        h, n = height_loss(depths[d], masks[d], K, p_h, opt, with_count=True)
+        terms["height"] = terms["height"] + h * n
+        h_count += n
+    terms["translation"] = terms["translation"] / max(t_count, 1)
+    terms["height"] = terms["height"] / max(h_count, 1)
+    w = opt["weights"]
+    total = sum(w[k] * v for k, v in terms.items())
+    return terms, total, directions
+
+
 PI = math.pi

@@ -2,7 +2,6 @@
 plain PyTorch implementation: both directions' forward warp (stage A), mask rounding, instance-wise
 reconstruction (stage B) and the five terms; values of every term and gradients of both depths,
 both ego-motions, the object motions and the height prior (torch autograd vs the library)."""
-import numpy as np
 import pytest
 import torch
 
@@ -16,51 +15,29 @@ LEAVES = ["depth_1", "depth_2", "ego_pose_12", "ego_pose_21", "object_pose_0", "
 
 
 def reference_objective(s, opt, p_h, dtype, e):
-    """eq. 1 from reference_impl, on float64 copies of the scene; also whether every discrete choice
-    (z-buffer winners, splat and mask rounding, sampling cells) is unambiguous at the library's
-    precision, so that the objective is differentiable and the two implementations agree."""
+    """eq. 1 from reference_impl (R.objective), on float64 copies of the scene; also whether every
+    discrete choice (z-buffer winners, splat and mask rounding, sampling cells) is unambiguous at
+    the library's precision, so that the objective is differentiable and the two implementations
+    agree."""
     L = {k: hi(s[k]).requires_grad_() for k in LEAVES}
     p = torch.tensor(p_h, dtype=torch.float64, requires_grad=True)
-    images, depths = [hi(s["image_1"]), hi(s["image_2"])], [L["depth_1"], L["depth_2"]]
-    masks, egos = [hi(s["masks_1"]), hi(s["masks_2"])], [L["ego_pose_12"], L["ego_pose_21"]]
-    objs, K = [L["object_pose_0"], L["object_pose_1"]], hi(s["K"])
+    terms, total, directions = R.objective(
+        [hi(s["image_1"]), hi(s["image_2"])], [L["depth_1"], L["depth_2"]], [hi(s["masks_1"]), hi(s["masks_2"])],
+        [L["ego_pose_12"], L["ego_pose_21"]], [L["object_pose_0"], L["object_pose_1"]], hi(s["K"]), p, opt,
+        eps=fw_eps(dtype))
     generic = True
-    terms = dict(reconstruction=0, geometric=0, smoothness=0, translation=0, height=0)
-    t_count, h_count = 0, 0
-    for d in range(2):
-        src, tgt = d, 1 - d
-        bg = R.background_mask(masks[0], masks[1])
-        fw = R.forward_warp(images[src], depths[src], egos[src], K, masks[src], opt, eps=fw_eps(dtype))
+    for src, fw, wm, coords in directions:
         generic &= not bool(fw["unstable"].any())
         if opt["forward_image"] == "inverse_resample":
-            u, v = R.sample_coordinates(fw["depth"], R.pose_inverse(egos[src]), K, opt)
+            u, v = R.sample_coordinates(fw["depth"], R.pose_inverse(L[LEAVES[2 + src]]), hi(s["K"]), opt)
             generic &= bool(((R.distance_to_integer(u) > e) & (R.distance_to_integer(v) > e)).all())
         if opt["mask_rounding"] == "round":
             generic &= bool(((fw["masks"] - 0.5).abs() > 1e-4).all())
-        wm = R.round_mask(fw["masks"], opt["mask_rounding"]).detach()
-        rec, valid, incons, weight, prop, coords = R.instance_reconstruction(
-            images[src], depths[src], depths[tgt], bg, egos[tgt], fw["warped"], fw["depth"], wm, objs[d], K, opt)
         for k, (u, v) in enumerate(coords):  # stage B's sample points
             generic &= bool(((R.distance_to_integer(u) > e) & (R.distance_to_integer(v) > e)).all())
             if k > 0 and opt["mask_rounding"] == "round":
                 sm = R.bilinear_sample(wm[:, k - 1:k], u, v, opt["padding"])
                 generic &= bool(((sm - 0.5).abs() > 1e-4).all())
-        # every term a mean (objective.hpp): L_r, L_g over the two directions, L_s over the two frames,
-        # L_t and L_h over the instances they count
-        terms["reconstruction"] = terms["reconstruction"] + R.reconstruction_loss(images[tgt], rec, weight, valid, opt) / 2
-        terms["geometric"] = terms["geometric"] + R.geometric_consistency_loss(incons, valid) / 2
-        terms["smoothness"] = terms["smoothness"] + R.smoothness_loss(depths[d], images[d], opt) / 2
-        # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t
-        terms["translation"] = terms["translation"] + R.translation_prior_loss(
-            objs[d][..., :3], depths[tgt], masks[tgt], fw["depth"], wm, K, opt)
-        t_count += R.translation_prior_count(wm, masks[tgt])
-        h, n = R.height_loss(depths[d], masks[d], K, p, opt, with_count=True)
-        terms["height"] = terms["height"] + h * n
-        h_count += n
-    terms["translation"] = terms["translation"] / max(t_count, 1)
-    terms["height"] = terms["height"] / max(h_count, 1)
-    w = opt["weights"]
-    total = sum(w[k] * v for k, v in terms.items())
     return terms, total, [L[k] for k in LEAVES] + [p], generic
 
 
