@@ -3,7 +3,10 @@
 // input, both option forms, thread determinism, errors.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <functional>
 #include <limits>
 #include <vector>
@@ -15,6 +18,7 @@
 #include <insta_dm/losses/photometric.hpp>
 #include <insta_dm/losses/smoothness.hpp>
 #include <insta_dm/losses/translation_prior.hpp>
+#include <insta_dm/detail/vector_math.hpp>
 
 #include "numdiff.hpp"
 
@@ -463,6 +467,45 @@ TEST_CASE("smoothness_loss_backward matches finite differences in both forms", "
     smoothness_loss_backward<double>(D.cview(), I.cview(), g, gD.view(), ws, opt);
     check_gradient(D, gD, f);
   }
+}
+
+TEST_CASE("exp_nonpositive, the edge weights' exp: within 2 ulp of std::exp on [-87, 0], 0 below", "[losses][smoothness]") {
+  Rng rng(41);
+  int worst = 0;
+  for (int i = 0; i < 200000; ++i) {
+    const float x = i < 100 ? -float(i) * 0.87f : float(rng.uniform(i % 2 ? -87.0 : -1.0, 0.0));
+    const float a = detail::exp_nonpositive(x), b = std::exp(x);
+    std::int32_t ia, ib;
+    std::memcpy(&ia, &a, 4);
+    std::memcpy(&ib, &b, 4);
+    worst = std::max(worst, std::abs(ia - ib));
+  }
+  CHECK(worst <= 2);
+  CHECK(detail::exp_nonpositive(0.0f) == 1.0f);
+  CHECK(detail::exp_nonpositive(-100.0f) == 0.0f);
+  CHECK(detail::exp_nonpositive(-std::numeric_limits<float>::infinity()) == 0.0f);
+  CHECK(detail::exp_nonpositive(-0.5) == std::exp(-0.5));  // double: std::exp
+}
+
+TEST_CASE("smoothness: the row kernel's edge weights are edge_weight's, in float and double", "[losses][smoothness]") {
+  // an odd width that spans two chunks of the forward, and a strided image view
+  const Index B = 2, C = 3, H = 3, W = detail::kEdgeChunk + 37;
+  const auto check = [&](auto zero) {
+    using T = decltype(zero);
+    auto big = random_tensor<T, 4>({B, C, H, 2 * W}, 5, 0.0, 1.0);
+    const TensorView<const T, 4> I(big.data(), {B, C, H, W}, {C * H * 2 * W, H * 2 * W, 2 * W, 2});
+    std::vector<T> wx(static_cast<std::size_t>(W)), wy(wx.size());
+    for (Index b = 0; b < B; ++b)
+      for (Index y = 0; y < H; ++y) {
+        detail::edge_weights_row(I, b, y, 0, W, C, wx.data(), wy.data());
+        for (Index x = 0; x < W; ++x) {
+          CHECK(wx[std::size_t(x)] == (x > 0 ? detail::edge_weight(I, b, y, x, y, x - 1, C) : T(0)));
+          CHECK(wy[std::size_t(x)] == (y > 0 ? detail::edge_weight(I, b, y, x, y - 1, x, C) : T(0)));
+        }
+      }
+  };
+  check(0.0f);
+  check(0.0);
 }
 
 TEST_CASE("smoothness on one row or one column", "[losses][smoothness]") {

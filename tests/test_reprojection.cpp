@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <limits>
+#include <vector>
 
 #include <insta_dm/inverse_warp.hpp>
 #include <insta_dm/reprojection.hpp>
@@ -180,6 +181,36 @@ TEST_CASE("reproject_pixel agrees with the dense inverse warp and with reproject
       CHECK(Jd.head<2>() == J.uv_depth);
       CHECK(Jd(2) == J.z_depth(0, 0));
     }
+}
+
+TEST_CASE("reproject_row (the vectorised row kernel) equals detail::reproject_pixel bit for bit", "[reprojection]") {
+  // clamped, NaN, negative and ordinary depths; float and double; a strided depth row
+  const auto check = [](auto zero) {
+    using T = decltype(zero);
+    Rng rng(23);
+    const Matrix3<T> K = kitti_like().cast<T>();
+    for (int trial = 0; trial < 4; ++trial) {
+      const Vector3<T> euler(T(rng.uniform(-0.1, 0.1)), T(rng.uniform(-0.1, 0.1)), T(rng.uniform(-0.1, 0.1)));
+      const Vector3<T> t(T(rng.uniform(-1, 1)), T(rng.uniform(-1, 1)), T(rng.uniform(-2, 2)));
+      const auto f = detail::reprojection_frame<T>(K, K, euler2mat<T>(euler), t);
+      const Index n = 37, x0 = 5, stride = 2;
+      std::vector<T> depth(static_cast<std::size_t>(n * stride)), u(n), v(n), z(n);
+      for (Index j = 0; j < n; ++j)
+        depth[std::size_t(j * stride)] = j % 9 == 0 ? std::numeric_limits<T>::quiet_NaN()
+                                        : j % 7 == 0 ? T(-1) : T(rng.uniform(0.05, 60));
+      const T y = T(3 + trial), min_depth = T(1e-3);
+      detail::reproject_row(f, x0, n, y, depth.data(), stride, min_depth, u.data(), v.data(), z.data());
+      for (Index j = 0; j < n; ++j) {
+        const auto r = detail::reproject_pixel(f, T(x0 + j), y, depth[std::size_t(j * stride)], min_depth);
+        const auto same = [](T a, T b) { return (std::isnan(a) && std::isnan(b)) || a == b; };
+        CHECK(same(u[std::size_t(j)], r.u));
+        CHECK(same(v[std::size_t(j)], r.v));
+        CHECK(same(z[std::size_t(j)], r.z));
+      }
+    }
+  };
+  check(0.0f);
+  check(0.0);
 }
 
 TEST_CASE("reproject_pixel: bad arguments name themselves", "[reprojection][errors]") {

@@ -277,7 +277,8 @@ std::array<Index, 5> check_instance_reconstruction_inputs(const char* fn, const 
   check_positive_finite(fn, "min_depth", opt.min_depth);
   // The stencils of each sampled map are built from that map's strides, but the instance images
   // read masks and image with one stencil: they must share the layout.
-  if (in.warped_masks.stride(2) != in.warped_image.stride(2) || in.warped_masks.stride(3) != in.warped_image.stride(3))
+  if (N > 0 && (in.warped_masks.stride(2) != in.warped_image.stride(2) ||
+                in.warped_masks.stride(3) != in.warped_image.stride(3)))
     fail(fn, "arguments 'warped_image' and 'warped_masks' must have the same row and column strides");
   check_batch_cameras(fn, in.K, finite_parameter("ego_pose", in.ego_pose, false),
                       finite_parameter("object_pose", in.object_pose, false));

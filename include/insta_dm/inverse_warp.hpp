@@ -12,11 +12,13 @@
 //
 // The dense API is shaped for autograd wrappers: `inverse_warp` fills caller-provided outputs, and
 // `inverse_warp_backward` recomputes the coordinates from the same inputs (nothing needs saving but
-// the inputs) and fills caller-provided gradient buffers. Gradients are bitwise independent of the
+// the inputs; each pixel once, kept in the workspace for the image-gradient scatter) and fills
+// caller-provided gradient buffers. Gradients are bitwise independent of the
 // thread count: image gradients are scattered plane by plane, pose gradients summed per row in
 // double and then reduced in row order.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -73,7 +75,14 @@ struct InverseWarpGradInputs {
 /// across calls so that no call allocates once the largest batch has been seen.
 struct InverseWarpWorkspace {
   std::vector<double> row_sums;  // (B, H, 12): sum of dL/dP and of dL/dP (d p)^T per row
+  std::vector<float> coords_f;   // (B, H, W, 2): p_s of every target pixel, for the scatter (float)
+  std::vector<double> coords_d;  // the same for double
 };
+
+namespace detail {
+inline std::vector<float>& workspace_coords(InverseWarpWorkspace& ws, float) { return ws.coords_f; }
+inline std::vector<double>& workspace_coords(InverseWarpWorkspace& ws, double) { return ws.coords_d; }
+}  // namespace detail
 
 namespace detail {
 
@@ -158,23 +167,30 @@ void inverse_warp(const InverseWarpInputs<T>& in, const InverseWarpOutputs<T>& o
   const T min_depth = static_cast<T>(opt.min_depth);
   const T umax = T(W - 1), vmax = T(H - 1);
 
+  // Per row, in chunks: the coordinates first (detail::reproject_row, vectorisable), then the gathers.
+  constexpr Index kChunk = 256;
   INSTA_DM_OMP(parallel for collapse(2) schedule(static))
   for (Index b = 0; b < B; ++b) {
     for (Index y = 0; y < H; ++y) {
       const auto& f = frames[static_cast<std::size_t>(b)];
-      for (Index x = 0; x < W; ++x) {
-        const auto r = detail::reproject_pixel(f, x, y, in.depth(b, 0, y, x), min_depth);
-        const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
-        for (Index c = 0; c < C; ++c) out.warped(b, c, y, x) = s.sample(&in.image(b, c, 0, 0));
-        if (out.valid.defined())
-          out.valid(b, 0, y, x) = (r.u >= T(0) && r.u <= umax && r.v >= T(0) && r.v <= vmax) ? T(1) : T(0);
-        if (out.computed_depth.defined()) out.computed_depth(b, 0, y, x) = r.z;
-        if (Cr > 0) {
-          const auto sr = in.ref_map.stride(2) == in.image.stride(2) && in.ref_map.stride(3) == in.image.stride(3)
-                              ? s
-                              : bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3),
-                                                 opt.padding);
-          for (Index c = 0; c < Cr; ++c) out.sampled_ref(b, c, y, x) = sr.sample(&in.ref_map(b, c, 0, 0));
+      T us[kChunk], vs[kChunk], zs[kChunk];
+      for (Index x0 = 0; x0 < W; x0 += kChunk) {
+        const Index n = std::min(kChunk, W - x0);
+        detail::reproject_row(f.proj, x0, n, T(y), &in.depth(b, 0, y, x0), in.depth.stride(3), min_depth, us, vs, zs);
+        for (Index j = 0; j < n; ++j) {
+          const Index x = x0 + j;
+          const T u = us[j], v = vs[j];
+          const auto s = bilinear_stencil(u, v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
+          for (Index c = 0; c < C; ++c) out.warped(b, c, y, x) = s.sample(&in.image(b, c, 0, 0));
+          if (out.valid.defined())
+            out.valid(b, 0, y, x) = (u >= T(0) && u <= umax && v >= T(0) && v <= vmax) ? T(1) : T(0);
+          if (out.computed_depth.defined()) out.computed_depth(b, 0, y, x) = zs[j];
+          if (Cr > 0) {
+            const auto sr = in.ref_map.stride(2) == in.image.stride(2) && in.ref_map.stride(3) == in.image.stride(3)
+                                ? s
+                                : bilinear_stencil(u, v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
+            for (Index c = 0; c < Cr; ++c) out.sampled_ref(b, c, y, x) = sr.sample(&in.ref_map(b, c, 0, 0));
+          }
         }
       }
     }
@@ -209,9 +225,67 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
   for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
   const T min_depth = static_cast<T>(opt.min_depth);
 
-  // 1. Image and ref-map gradients: a scatter, one (b, channel) plane per iteration, race-free.
+  // 1. One pass over the target pixels (each reprojected once): p_s kept for the scatter of step 2,
+  // and the depth and pose gradients through the coordinates and D^sc.
   const bool want_image = grad_in.image.defined() && grad_out.warped.defined();
   const bool want_ref = grad_in.ref_map.defined() && grad_out.sampled_ref.defined();
+  const bool want_scatter = want_image || want_ref;
+  const bool want_pose = grad_in.pose.defined();
+  const bool want_chain = grad_in.depth.defined() || want_pose;
+  auto& coords = detail::workspace_coords(ws, T());
+  if (want_scatter && coords.size() < static_cast<std::size_t>(2 * B * H * W))
+    coords.resize(static_cast<std::size_t>(2 * B * H * W));
+  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
+  if (want_scatter || want_chain) {
+    INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+    for (Index b = 0; b < B; ++b) {
+      for (Index y = 0; y < H; ++y) {
+        const auto& f = frames[static_cast<std::size_t>(b)];
+        double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+        T* uv = want_scatter ? &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))] : nullptr;
+        for (Index x = 0; x < W; ++x) {
+          const T d = in.depth(b, 0, y, x);
+          const auto r = detail::reproject_pixel(f, x, y, d, min_depth);
+          if (uv) {
+            uv[2 * x] = r.u;
+            uv[2 * x + 1] = r.v;
+          }
+          if (!want_chain) continue;
+          T gu = T(0), gv = T(0);
+          if (grad_out.warped.defined()) {
+            const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
+            for (Index c = 0; c < C; ++c) {
+              const T g = grad_out.warped(b, c, y, x);
+              if (g == T(0)) continue;
+              const T* plane = &in.image(b, c, 0, 0);
+              gu += g * s.sample_dx(plane);
+              gv += g * s.sample_dy(plane);
+            }
+          }
+          if (Cr > 0 && grad_out.sampled_ref.defined()) {
+            const auto s = bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
+            for (Index c = 0; c < Cr; ++c) {
+              const T g = grad_out.sampled_ref(b, c, y, x);
+              if (g == T(0)) continue;
+              const T* plane = &in.ref_map(b, c, 0, 0);
+              gu += g * s.sample_dx(plane);
+              gv += g * s.sample_dy(plane);
+            }
+          }
+          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+          const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
+          if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
+        }
+        if (want_pose) {
+          double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
+          for (int k = 0; k < 12; ++k) dst[k] = acc[k];
+        }
+      }
+    }
+  }
+
+  // 2. Image and ref-map gradients: a scatter from the kept p_s, one (b, channel) plane per
+  // iteration, race-free, in pixel order whatever the thread count.
   if (grad_in.image.defined() || grad_in.ref_map.defined()) {
     const Index planes = B * (C + Cr);
     INSTA_DM_OMP(parallel for schedule(dynamic, 1))
@@ -226,61 +300,18 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
       if (is_ref ? !want_ref : !want_image) continue;
       const TensorView<const T, 4>& g_up = is_ref ? grad_out.sampled_ref : grad_out.warped;
       T* plane = &g_src(b, ch, 0, 0);
-      const auto& f = frames[static_cast<std::size_t>(b)];
+      const Index sy = g_src.stride(2), sx = g_src.stride(3);
       for (Index y = 0; y < H; ++y) {
+        const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))];
         for (Index x = 0; x < W; ++x) {
           const T g = g_up(b, ch, y, x);
           if (g == T(0)) continue;
-          const auto r = detail::reproject_pixel(f, x, y, in.depth(b, 0, y, x), min_depth);
-          bilinear_stencil(r.u, r.v, H, W, g_src.stride(2), g_src.stride(3), opt.padding).scatter(plane, g);
+          bilinear_stencil(uv[2 * x], uv[2 * x + 1], H, W, sy, sx, opt.padding).scatter(plane, g);
         }
       }
     }
   }
 
-  // 2. Depth and pose gradients through the coordinates and D^sc, pixel by pixel.
-  if (!grad_in.depth.defined() && !grad_in.pose.defined()) return;
-  const bool want_pose = grad_in.pose.defined();
-  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
-  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
-  for (Index b = 0; b < B; ++b) {
-    for (Index y = 0; y < H; ++y) {
-      const auto& f = frames[static_cast<std::size_t>(b)];
-      double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
-      for (Index x = 0; x < W; ++x) {
-        const T d = in.depth(b, 0, y, x);
-        const auto r = detail::reproject_pixel(f, x, y, d, min_depth);
-        T gu = T(0), gv = T(0);
-        if (grad_out.warped.defined()) {
-          const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
-          for (Index c = 0; c < C; ++c) {
-            const T g = grad_out.warped(b, c, y, x);
-            if (g == T(0)) continue;
-            const T* plane = &in.image(b, c, 0, 0);
-            gu += g * s.sample_dx(plane);
-            gv += g * s.sample_dy(plane);
-          }
-        }
-        if (Cr > 0 && grad_out.sampled_ref.defined()) {
-          const auto s = bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
-          for (Index c = 0; c < Cr; ++c) {
-            const T g = grad_out.sampled_ref(b, c, y, x);
-            if (g == T(0)) continue;
-            const T* plane = &in.ref_map(b, c, 0, 0);
-            gu += g * s.sample_dx(plane);
-            gv += g * s.sample_dy(plane);
-          }
-        }
-        const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
-        const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
-        if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
-      }
-      if (want_pose) {
-        double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
-        for (int k = 0; k < 12; ++k) dst[k] = acc[k];
-      }
-    }
-  }
   if (!want_pose) return;
   // Pose gradients from the per-row sums, reduced in row order (detail::pose_gradient_from_sums).
   for (Index b = 0; b < B; ++b) {

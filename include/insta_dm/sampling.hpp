@@ -55,9 +55,16 @@ struct BilinearStencil {
   }
 };
 
-/// The stencil of a lookup at (x, y) in an H x W plane with strides (stride_y, stride_x).
+#if defined(__GNUC__) || defined(__clang__)
+#define INSTA_DM_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define INSTA_DM_ALWAYS_INLINE inline
+#endif
+
+/// The stencil of a lookup at (x, y) in an H x W plane with strides (stride_y, stride_x). Always
+/// inlined: the per-pixel loops then keep it in registers and drop the parts they do not use.
 template <class T>
-BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index stride_y, Index stride_x,
+INSTA_DM_ALWAYS_INLINE BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index stride_y, Index stride_x,
                                     Padding padding) {
   using std::isfinite;
   BilinearStencil<T> s;

@@ -61,3 +61,27 @@ def test_empty_batch_still_checks_the_element_shape():
         insta_dm.upsample_intrinsics(np.zeros((0, 3, 4)), 2)
     with pytest.raises(ValueError, match="must have the same shape"):
         insta_dm.pose_compose(np.zeros((0, 6)), np.zeros((1, 6)))
+
+
+def test_instance_reconstruction_without_instances_from_torch():
+    """N = 0 instances from torch tensors: torch's .numpy() gives an empty mask array zero strides,
+    which instance_reconstruction refused as a layout mismatch with warped_image (issue 17's
+    benchmark); the result is the background term alone, as the PyTorch implementation's."""
+    torch = pytest.importorskip("torch")
+    import insta_dm.torch as idt
+    import reference_impl as R
+
+    rng = np.random.default_rng(3)
+    B, C, H, W = 2, 3, 6, 9
+    t = lambda a: torch.tensor(a, dtype=torch.float64)  # noqa: E731
+    K = t(np.broadcast_to([[8.0, 0, 4], [0, 7.0, 2.5], [0, 0, 1]], (B, 3, 3)).copy())
+    args = [t(rng.uniform(0, 1, (B, C, H, W))), t(rng.uniform(2, 3, (B, 1, H, W))), t(rng.uniform(2, 3, (B, 1, H, W))),
+            t(np.ones((B, 1, H, W))), t(rng.normal(0, 0.01, (B, 6))), t(rng.uniform(0, 1, (B, C, H, W))),
+            t(rng.uniform(2, 3, (B, 1, H, W))), torch.zeros(B, 0, H, W, dtype=torch.float64),
+            torch.zeros(B, 0, 6, dtype=torch.float64), K]
+    opt = insta_dm.Options("paper")
+    got = idt.InstanceReconstruction.apply(*args, opt)
+    want = R.instance_reconstruction(*args, opt.to_dict())
+    assert got[4].shape == (B, 0, H, W)
+    for g, w in zip(got[:4], want[:4]):
+        assert torch.allclose(g, w, rtol=1e-10, atol=1e-12)

@@ -10,9 +10,13 @@
 // bit for bit) and loses no precision otherwise.
 #pragma once
 
+#include <cstdint>
+
 #include <Eigen/Core>
 
 #include "../camera.hpp"
+#include "../parallel.hpp"
+#include "vector_math.hpp"
 #include "../se3.hpp"
 
 namespace insta_dm::detail {
@@ -71,6 +75,38 @@ Reprojection<T> reproject_pixel(const ReprojectionFrame<T>& f, T x, T y, T d, T 
     r.v = (d * by + delta(1)) / min_depth;
   }
   return r;
+}
+
+/// reproject_pixel for the pixels x = x0 .. x0 + n - 1 of row y (depth[j * depth_stride] their
+/// depths): u, v and Z, the same values bit for bit (the same operations in the same order), a
+/// row at a time so that the loop vectorises (branch-free: both sides of the clamp are computed).
+template <class T>
+void reproject_row(const ReprojectionFrame<T>& f, Index x0, Index n, T y, const T* depth, Index depth_stride,
+                   T min_depth, T* u, T* v, T* z) {
+  const T s00 = f.S(0, 0), s01y = f.S(0, 1) * y, s02 = f.S(0, 2), by = f.S(1, 1) * y + f.S(1, 2);
+  const T e0y = f.E(0, 1) * y, e1y = f.E(1, 1) * y, e2y = f.E(2, 1) * y;
+  const T e00 = f.E(0, 0), e10 = f.E(1, 0), e20 = f.E(2, 0), e02 = f.E(0, 2), e12 = f.E(1, 2), e22 = f.E(2, 2);
+  const T c0 = f.c(0), c1 = f.c(1), c2 = f.c(2);
+  const auto pixel = [=](Index j, T d) {
+    const T x = T(static_cast<std::int32_t>(x0 + j));  // exact: image widths are far below 2^24
+    const T bx = s00 * x + s01y + s02;
+    const T ex = e00 * x + e0y + e02, ey = e10 * x + e1y + e12, ez = e20 * x + e2y + e22;
+    const T dx = d * ex + c0, dy = d * ey + c1, dz = d * ez + c2;
+    const T Pz = d + dz;
+    const bool clamped = Pz < min_depth;
+    const T zz = select(clamped, min_depth, Pz);
+    const T un = bx + (dx - bx * dz) / zz, vn = by + (dy - by * dz) / zz;
+    const T uc = (d * bx + dx) / zz, vc = (d * by + dy) / zz;
+    u[j] = select(clamped, uc, un);
+    v[j] = select(clamped, vc, vn);
+    z[j] = zz;
+  };
+  if (depth_stride == 1) {  // contiguous rows: the loop vectorises
+    INSTA_DM_OMP(simd)
+    for (Index j = 0; j < n; ++j) pixel(j, depth[j]);
+  } else {
+    for (Index j = 0; j < n; ++j) pixel(j, depth[j * depth_stride]);
+  }
 }
 
 /// Per-pixel accumulation of a pose gradient: with P = K_b (R d K_a^-1 p + t) and g = dL/dP,

@@ -2,11 +2,13 @@
 // reference form, Options::smoothness). Normalisations and gradient conventions: losses/common.hpp.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <type_traits>
 
 #include "../detail/check.hpp"
+#include "../detail/vector_math.hpp"
 #include "../options.hpp"
 #include "../parallel.hpp"
 #include "../tensor.hpp"
@@ -20,15 +22,44 @@ constexpr double kSmoothnessMeanEpsilon = 1e-7;
 namespace detail {
 
 /// exp(-mean_c |I(y, x) - I(y2, x2)|): the edge weight between a pixel and its left or upper
-/// neighbour.
+/// neighbour (scalar form, kept for callers; the kernels use edge_weights_row).
 template <class T>
 T edge_weight(const TensorView<const T, 4>& I, Index b, Index y, Index x, Index y2, Index x2, Index C) {
   using std::abs;
-  using std::exp;
   T s = T(0);
   for (Index c = 0; c < C; ++c) s += abs(I(b, c, y, x) - I(b, c, y2, x2));
-  return exp(-s / T(C));
+  return exp_nonpositive(-s / T(C));
 }
+
+/// The edge weights of row y of image b for the pixels [x0, x0 + n): wx[j] between (y, x) and
+/// (y, x - 1) (0 at x = 0), wy[j] between (y, x) and (y - 1, x) (0 at y = 0), x = x0 + j; the same
+/// values as edge_weight, computed a row at a time so that the loops vectorise.
+template <class T>
+void edge_weights_row(const TensorView<const T, 4>& I, Index b, Index y, Index x0, Index n, Index C, T* wx, T* wy) {
+  using std::abs;
+  const Index sy = I.stride(2), sx = I.stride(3);
+  for (Index j = 0; j < n; ++j) wx[j] = wy[j] = T(0);
+  const Index j0 = x0 == 0 ? 1 : 0;  // x = 0 has no left neighbour
+  for (Index c = 0; c < C; ++c) {
+    const T* p = &I(b, c, y, x0);
+    INSTA_DM_OMP(simd)
+    for (Index j = j0; j < n; ++j) wx[j] += abs(p[j * sx] - p[(j - 1) * sx]);
+    if (y > 0) {
+      INSTA_DM_OMP(simd)
+      for (Index j = 0; j < n; ++j) wy[j] += abs(p[j * sx] - p[j * sx - sy]);
+    }
+  }
+  INSTA_DM_OMP(simd)
+  for (Index j = 0; j < n; ++j) wx[j] = exp_nonpositive(-wx[j] / T(C));
+  if (x0 == 0) wx[0] = T(0);
+  if (y > 0) {
+    INSTA_DM_OMP(simd)
+    for (Index j = 0; j < n; ++j) wy[j] = exp_nonpositive(-wy[j] / T(C));
+  }
+}
+
+/// Pixels per chunk of edge_weights_row in the forward (stack buffers).
+constexpr Index kEdgeChunk = 256;
 
 template <class T>
 std::array<Index, 4> check_smoothness_inputs(const char* fn, const TensorView<const T, 4>& depth,
@@ -77,17 +108,23 @@ double smoothness_loss(const TensorView<const T, 4>& depth, const TensorView<con
     const Index b = r / H, y = r % H;
     const T scale = static_cast<T>(ws.totals[static_cast<std::size_t>(b)]);
     double acc = 0;
-    for (Index x = 0; x < W; ++x) {
-      const T d = depth(b, 0, y, x);
-      if (x > 0) {
-        const T w = detail::edge_weight(image, b, y, x, y, x - 1, C);
-        const T g = (d - depth(b, 0, y, x - 1)) * scale;
-        acc += paper ? double(w * g) * double(w * g) : double(w * abs(g));
-      }
-      if (y > 0) {
-        const T w = detail::edge_weight(image, b, y, x, y - 1, x, C);
-        const T g = (d - depth(b, 0, y - 1, x)) * scale;
-        acc += paper ? double(w * g) * double(w * g) : double(w * abs(g));
+    T wx[detail::kEdgeChunk], wy[detail::kEdgeChunk];
+    for (Index x0 = 0; x0 < W; x0 += detail::kEdgeChunk) {
+      const Index n = std::min(detail::kEdgeChunk, W - x0);
+      detail::edge_weights_row(image, b, y, x0, n, C, wx, wy);
+      for (Index j = 0; j < n; ++j) {
+        const Index x = x0 + j;
+        const T d = depth(b, 0, y, x);
+        if (x > 0) {
+          const T w = wx[j];
+          const T g = (d - depth(b, 0, y, x - 1)) * scale;
+          acc += paper ? double(w * g) * double(w * g) : double(w * abs(g));
+        }
+        if (y > 0) {
+          const T w = wy[j];
+          const T g = (d - depth(b, 0, y - 1, x)) * scale;
+          acc += paper ? double(w * g) * double(w * g) : double(w * abs(g));
+        }
       }
     }
     ws.row_sums[static_cast<std::size_t>(r)] = acc;
@@ -116,13 +153,7 @@ void smoothness_loss_backward(const TensorView<const T, 4>& depth, const TensorV
   T* const wx = ws.edge.data();
   T* const wy = wx + n;
   INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < B * H; ++r) {
-    const Index b = r / H, y = r % H;
-    for (Index x = 0; x < W; ++x) {
-      wx[r * W + x] = x > 0 ? detail::edge_weight(image, b, y, x, y, x - 1, C) : T(0);
-      wy[r * W + x] = y > 0 ? detail::edge_weight(image, b, y, x, y - 1, x, C) : T(0);
-    }
-  }
+  for (Index r = 0; r < B * H; ++r) detail::edge_weights_row(image, r / H, r % H, 0, W, C, wx + r * W, wy + r * W);
   // 2. The gradient with respect to D' (reference) or D (paper), gathered per pixel from the (up to)
   // four differences it takes part in; in the reference form also sum_x dL/dD' D per row.
   const T inv_n = static_cast<T>(double(grad_loss) / double(n));
