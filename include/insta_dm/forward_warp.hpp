@@ -23,6 +23,7 @@
 // (the released code) gives no depth or pose gradient.
 #pragma once
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdint>
@@ -115,22 +116,28 @@ ForwardWarpFrame<T> forward_warp_frame(const ForwardWarpInputs<T>& in, Index b, 
   return f;
 }
 
-/// The target pixel of a reprojected point, or false if it is dropped (out of view, behind).
+/// The target pixel of a point reprojected to (u, v) with depth Z, or false if it is dropped (out
+/// of view, behind: Z <= min_depth, which includes every clamped point, whose Z is min_depth).
+template <class T>
+bool splat_target(T u, T v, T z, Index H, Index W, T min_depth, SplatRounding rounding, Index& xt, Index& yt) {
+  using std::isfinite;
+  if (!(z > min_depth) || !isfinite(u) || !isfinite(v)) return false;
+  if (rounding == SplatRounding::nearest) {
+    if (!(u >= T(-0.5) && u < T(W) - T(0.5) && v >= T(-0.5) && v < T(H) - T(0.5))) return false;
+    xt = static_cast<Index>(u + T(0.5));  // u + 1/2 >= 0: truncation is floor
+    yt = static_cast<Index>(v + T(0.5));
+  } else {  // truncation toward zero, as `.long()`: (-1, 0) lands in column 0
+    if (!(u > T(-1) && u < T(W) && v > T(-1) && v < T(H))) return false;
+    xt = static_cast<Index>(u);
+    yt = static_cast<Index>(v);
+  }
+  return xt >= 0 && xt < W && yt >= 0 && yt < H;
+}
+
 template <class T>
 bool splat_target(const Reprojection<T>& r, Index H, Index W, T min_depth, SplatRounding rounding, Index& xt,
                   Index& yt) {
-  using std::isfinite;
-  if (r.clamped || !(r.z > min_depth) || !isfinite(r.u) || !isfinite(r.v)) return false;
-  if (rounding == SplatRounding::nearest) {
-    if (!(r.u >= T(-0.5) && r.u < T(W) - T(0.5) && r.v >= T(-0.5) && r.v < T(H) - T(0.5))) return false;
-    xt = static_cast<Index>(r.u + T(0.5));  // r.u + 1/2 >= 0: truncation is floor
-    yt = static_cast<Index>(r.v + T(0.5));
-  } else {  // truncation toward zero, as `.long()`: (-1, 0) lands in column 0
-    if (!(r.u > T(-1) && r.u < T(W) && r.v > T(-1) && r.v < T(H))) return false;
-    xt = static_cast<Index>(r.u);
-    yt = static_cast<Index>(r.v);
-  }
-  return xt >= 0 && xt < W && yt >= 0 && yt < H;
+  return !r.clamped && splat_target(r.u, r.v, r.z, H, W, min_depth, rounding, xt, yt);
 }
 
 inline std::uint64_t zbuffer_key(float inverse_depth, std::uint32_t index) {
@@ -210,14 +217,19 @@ void forward_warp(const ForwardWarpInputs<T>& in, const ForwardWarpOutputs<T>& o
       const auto& f = frames[static_cast<std::size_t>(b)];
       const T* depth_row = &in.depth(b, 0, yu / alpha, 0);
       const Index depth_stride = in.depth.stride(3);
-      for (Index xs = 0; xs < W; ++xs) {
-        const T d = depth_row[xs * depth_stride];
-        for (Index xu = xs * alpha; xu < (xs + 1) * alpha; ++xu) {
-          const auto r = detail::reproject_pixel(f.proj, T(xu), T(yu), d, min_depth);
+      // a row of sub-pixels in chunks: the coordinates first (detail::reproject_row, the values of
+      // reproject_pixel), then the splats
+      constexpr Index kChunk = 256;
+      T ds[kChunk], us[kChunk], vs[kChunk], zs[kChunk];
+      for (Index x0 = 0; x0 < Wu; x0 += kChunk) {
+        const Index n = std::min(kChunk, Wu - x0);
+        for (Index j = 0; j < n; ++j) ds[j] = depth_row[((x0 + j) / alpha) * depth_stride];
+        detail::reproject_row(f.proj, x0, n, T(yu), ds, 1, min_depth, us, vs, zs);
+        for (Index j = 0; j < n; ++j) {
           Index xt, yt;
-          if (!detail::splat_target(r, H, W, min_depth, opt.splat_rounding, xt, yt)) continue;
-          const auto index = static_cast<std::uint32_t>(yu * Wu + xu);
-          detail::atomic_max(zbuf[b * HW + yt * W + xt], detail::zbuffer_key(float(T(1) / r.z), index));
+          if (!detail::splat_target(us[j], vs[j], zs[j], H, W, min_depth, opt.splat_rounding, xt, yt)) continue;
+          const auto index = static_cast<std::uint32_t>(yu * Wu + x0 + j);
+          detail::atomic_max(zbuf[b * HW + yt * W + xt], detail::zbuffer_key(float(T(1) / zs[j]), index));
         }
       }
     }

@@ -30,6 +30,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <vector>
 
 #include <Eigen/Core>
@@ -187,9 +188,36 @@ void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth
   s.dd = depth_inconsistency_partials<T>(s.a, s.b, s.dd_da, s.dd_db);
 }
 
+/// Pixels per chunk of the row passes of the reconstruction (stack buffers).
+constexpr Index kRowChunk = 256;
+
+/// For the pixels x0 .. x0 + n - 1 of row y of image b: bit k of cand[j] is set where instance k's
+/// p_s falls near its mask's bounding box, the test of evaluate_pixel on the same coordinates
+/// (detail::reproject_row, bit-identical to reproject_pixel), a row at a time and vectorised, so
+/// that the per-pixel work of an instance is spent only near it.
+template <class T>
+void instance_candidates(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, T min_depth,
+                         Index b, Index y, Index x0, Index n, Index N, std::uint32_t* cand) {
+  T us[kRowChunk], vs[kRowChunk], zs[kRowChunk];
+  for (Index j = 0; j < n; ++j) cand[j] = 0;
+  for (Index k = 0; k < N; ++k) {
+    const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
+    if (fi.x0 > fi.x1) continue;
+    reproject_row(fi.proj, x0, n, T(y), &in.target_depth(b, 0, y, x0), in.target_depth.stride(3), min_depth, us, vs,
+                  zs);
+    const T lx = T(fi.x0 - 1), hx = T(fi.x1 + 1), ly = T(fi.y0 - 1), hy = T(fi.y1 + 1);
+    const std::uint32_t bit = std::uint32_t(1) << k;
+    for (Index j = 0; j < n; ++j)
+      if (us[j] > lx && us[j] < hx && vs[j] > ly && vs[j] < hy) cand[j] |= bit;
+  }
+}
+
+/// `candidates`: the instances to consider (instance_candidates); the others are inactive, as the
+/// box test would find them.
 template <class T>
 void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, const Options& opt,
-                    Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e) {
+                    Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e,
+                    std::uint32_t candidates = ~std::uint32_t(0)) {
   const T min_depth = T(opt.min_depth);
   const T d = in.target_depth(b, 0, y, x);
   auto& bg = e.bg;
@@ -208,7 +236,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
     auto& s = e.inst[static_cast<std::size_t>(k)];
     s.active = false;
     s.mask = T(0);
-    if (fi.x0 > fi.x1) continue;
+    if (fi.x0 > fi.x1 || !((candidates >> k) & 1u)) continue;
     s.r = reproject_pixel(fi.proj, T(x), T(y), d, min_depth);
     if (!(s.r.u > T(fi.x0 - 1) && s.r.u < T(fi.x1 + 1) && s.r.v > T(fi.y0 - 1) && s.r.v < T(fi.y1 + 1))) continue;
     s.active = true;
@@ -306,8 +334,11 @@ void instance_reconstruction(const InstanceReconstructionInputs<T>& in, const In
   for (Index b = 0; b < B; ++b) {
     for (Index y = 0; y < H; ++y) {
       detail::PixelEvaluation<T> e;
+      std::uint32_t cand[detail::kRowChunk];
       for (Index x = 0; x < W; ++x) {
-        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
+        if (x % detail::kRowChunk == 0)
+          detail::instance_candidates(in, frames, T(opt.min_depth), b, y, x, std::min(detail::kRowChunk, W - x), N, cand);
+        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e, cand[x % detail::kRowChunk]);
         for (Index c = 0; c < C; ++c) {
           T v = e.bg.mask != T(0) ? e.bg.mask * e.bg.s.sample(&in.source_image(b, c, 0, 0)) : T(0);
           for (Index k = 0; k < N; ++k) {
@@ -377,9 +408,12 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
             for (Index x = 0; x < W; ++x) (*dst)(b, c, y, x) = T(0);
     double* sums = &ws.row_sums[static_cast<std::size_t>(b * slots * 12)];
     detail::PixelEvaluation<T> e;
+    std::uint32_t cand[detail::kRowChunk];
     for (Index y = 0; y < H; ++y) {
       for (Index x = 0; x < W; ++x) {
-        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e);
+        if (x % detail::kRowChunk == 0)
+          detail::instance_candidates(in, frames, T(opt.min_depth), b, y, x, std::min(detail::kRowChunk, W - x), N, cand);
+        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e, cand[x % detail::kRowChunk]);
         const T d = in.target_depth(b, 0, y, x);
         const T gi = grad_incons(b, y, x, e);
         T g_d = T(0);
