@@ -179,7 +179,7 @@ struct PixelEvaluation {
 /// dd(a, b) of one sample (eq. 16): a = `depth` at p_s, read with the sample's stencil when `depth`
 /// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
 template <class T>
-void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
+INSTA_DM_ALWAYS_INLINE void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
                           const TensorView<const T, 4>& stencil_map, Index b, Index H, Index W, Padding padding) {
   const bool same = depth.stride(2) == stencil_map.stride(2) && depth.stride(3) == stencil_map.stride(3);
   const auto sd = same ? s.s : bilinear_stencil(s.r.u, s.r.v, H, W, depth.stride(2), depth.stride(3), padding);
@@ -253,7 +253,7 @@ void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFr
 /// Instance k's value in channel c, sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
 /// its derivatives along u and v (always written): the kernel of masked_sample and of the backward.
 template <class T>
-T masked_sample_partials(const BilinearStencil<T>& s, const T* mask, const T* image, T& du, T& dv) {
+INSTA_DM_ALWAYS_INLINE T masked_sample_partials(const BilinearStencil<T>& s, const T* mask, const T* image, T& du, T& dv) {
   T v = T(0), gu = T(0), gv = T(0);
   for (int i = 0; i < 4; ++i) {
     const T mi = mask[s.offset[i]] * image[s.offset[i]];

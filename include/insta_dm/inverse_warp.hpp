@@ -120,7 +120,7 @@ InverseWarpFrame<T> inverse_warp_frame(const InverseWarpInputs<T>& in, Index b) 
 }
 
 template <class T>
-Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, T d, T min_depth) {
+INSTA_DM_ALWAYS_INLINE Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, T d, T min_depth) {
   return reproject_pixel(f.proj, T(x), T(y), d, min_depth);
 }
 
@@ -129,7 +129,7 @@ Reprojection<T> reproject_pixel(const InverseWarpFrame<T>& f, Index x, Index y, 
 /// where the clamp holds Z constant), added to the 12 pose sums (accumulate_pose_sums) when
 /// `pose_sums` is given and dL/dP != 0; returns dL/dd = dL/dP . q (P = d q + c).
 template <class T>
-T reprojection_backward(const Reprojection<T>& r, T gu, T gv, T gz, T d, Index x, Index y, double* pose_sums) {
+INSTA_DM_ALWAYS_INLINE T reprojection_backward(const Reprojection<T>& r, T gu, T gv, T gz, T d, Index x, Index y, double* pose_sums) {
   T gP[3] = {gu / r.z, gv / r.z, T(0)};
   if (!r.clamped) gP[2] = gz - (gu * r.u + gv * r.v) / r.z;
   if (pose_sums && (gP[0] != T(0) || gP[1] != T(0) || gP[2] != T(0))) {

@@ -19,6 +19,7 @@
 #include <Eigen/Core>
 
 #include "detail/check.hpp"
+#include "detail/vector_math.hpp"
 #include "modes.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
@@ -54,12 +55,6 @@ struct BilinearStencil {
     for (int i = 0; i < 4; ++i) plane[offset[i]] += weight[i] * g;
   }
 };
-
-#if defined(__GNUC__) || defined(__clang__)
-#define INSTA_DM_ALWAYS_INLINE inline __attribute__((always_inline))
-#else
-#define INSTA_DM_ALWAYS_INLINE inline
-#endif
 
 /// The stencil of a lookup at (x, y) in an H x W plane with strides (stride_y, stride_x). Always
 /// inlined: the per-pixel loops then keep it in registers and drop the parts they do not use.

@@ -56,7 +56,7 @@ struct Reprojection {
 };
 
 template <class T>
-Reprojection<T> reproject_pixel(const ReprojectionFrame<T>& f, T x, T y, T d, T min_depth) {
+INSTA_DM_ALWAYS_INLINE Reprojection<T> reproject_pixel(const ReprojectionFrame<T>& f, T x, T y, T d, T min_depth) {
   Reprojection<T> r;
   const T bx = f.S(0, 0) * x + f.S(0, 1) * y + f.S(0, 2);
   const T by = f.S(1, 1) * y + f.S(1, 2);

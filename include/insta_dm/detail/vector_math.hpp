@@ -7,6 +7,13 @@
 #include <cstdint>
 #include <cstring>
 
+/// Forces inlining of the small per-pixel helpers into the pixel loops (GCC and Clang).
+#if defined(__GNUC__) || defined(__clang__)
+#define INSTA_DM_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define INSTA_DM_ALWAYS_INLINE inline
+#endif
+
 namespace insta_dm::detail {
 
 inline float bits_to_float(std::int32_t b) {
