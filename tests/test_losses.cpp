@@ -484,6 +484,7 @@ TEST_CASE("exp_nonpositive, the edge weights' exp: within 2 ulp of std::exp on [
   CHECK(detail::exp_nonpositive(0.0f) == 1.0f);
   CHECK(detail::exp_nonpositive(-100.0f) == 0.0f);
   CHECK(detail::exp_nonpositive(-std::numeric_limits<float>::infinity()) == 0.0f);
+  CHECK(std::isnan(detail::exp_nonpositive(std::numeric_limits<float>::quiet_NaN())));
   CHECK(detail::exp_nonpositive(-0.5) == std::exp(-0.5));  // double: std::exp
 }
 

@@ -53,7 +53,8 @@ inline float exp_nonpositive(float x) {
   const std::int32_t under = -static_cast<std::int32_t>(x < lo);  // all ones where x < lo
   x = bits_to_float((float_to_bits(x) & ~under) | (float_to_bits(lo) & under));
   const float fx = x * 1.44269504088896341f;          // x / ln 2
-  const float n = (fx + 12582912.0f) - 12582912.0f;  // rounded to nearest (|fx| < 2^22)
+  const float nr = (fx + 12582912.0f) - 12582912.0f;  // rounded to nearest (|fx| < 2^22)
+  const float n = bits_to_float(float_to_bits(nr) & -static_cast<std::int32_t>(nr == nr));  // NaN -> 0: no UB cast
   float r = x - n * 0.693359375f;                    // x - n ln 2 in two parts
   r = r - n * -2.12194440e-4f;
   const float r2 = r * r;
