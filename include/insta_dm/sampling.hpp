@@ -19,6 +19,7 @@
 #include <Eigen/Core>
 
 #include "detail/check.hpp"
+#include "detail/vector_math.hpp"
 #include "modes.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
@@ -55,9 +56,10 @@ struct BilinearStencil {
   }
 };
 
-/// The stencil of a lookup at (x, y) in an H x W plane with strides (stride_y, stride_x).
+/// The stencil of a lookup at (x, y) in an H x W plane with strides (stride_y, stride_x). Always
+/// inlined: the per-pixel loops then keep it in registers and drop the parts they do not use.
 template <class T>
-BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index stride_y, Index stride_x,
+INSTA_DM_ALWAYS_INLINE BilinearStencil<T> bilinear_stencil(T x, T y, Index height, Index width, Index stride_y, Index stride_x,
                                     Padding padding) {
   using std::isfinite;
   BilinearStencil<T> s;
