@@ -14,6 +14,13 @@ add_library(insta_dm_train_core STATIC nets.cpp ops.cpp objective_fn.cpp step.cp
 target_link_libraries(insta_dm_train_core PUBLIC insta_dm::insta_dm ${TORCH_LIBRARIES})
 target_include_directories(insta_dm_train_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_options(insta_dm_train_core PUBLIC ${TORCH_CXX_FLAGS})
+# The main job runs the library's kernels here: the flags their figures need (README.md, "Compiler
+# flags for speed"), whatever the build type; PUBLIC, so the training application and its tests get them.
+option(INSTA_DM_TRAIN_FAST_FLAGS "Compile the LibTorch training code with -O3 -DNDEBUG" ON)
+if(INSTA_DM_TRAIN_FAST_FLAGS AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(insta_dm_train_core PUBLIC -O3)
+  target_compile_definitions(insta_dm_train_core PUBLIC NDEBUG)
+endif()
 insta_dm_project_warnings(insta_dm_train_core)
 
 add_executable(insta_dm_train_minimal main.cpp)
