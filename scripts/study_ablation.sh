@@ -8,8 +8,8 @@
 #
 # Each run is `insta_dm_train train --variant V --seed S --threads 1 --steps N --eval-every E
 # TRAIN ARGS` into OUT/V/seed_S/ (its console in OUT/V/seed_S.txt). A run whose eval.json exists is
-# kept, one with a checkpoint is resumed (insta_dm_train resumes by itself), so the command can be
-# stopped and rerun. Writes OUT/table.md, OUT/table.json and OUT/curves.png. Needs build/apps/insta_dm_train
+# kept, one with a checkpoint is resumed (--resume: the same result as without the break), so the
+# command can be stopped and rerun. Writes OUT/table.md, OUT/table.json and OUT/curves.png. Needs build/apps/insta_dm_train
 # (scripts/train.sh builds it).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -51,11 +51,12 @@ extra_args="${extra[*]:-}"  # split again by the runner: TRAIN ARGS must not con
 export train out steps eval_every extra_args
 if [[ ${#runs[@]} -gt 0 ]]; then
   printf '%s\n' "${runs[@]}" | xargs -P "$jobs" -L 1 bash -c '
-    v=$0 s=$1
+    v=$0 s=$1 resume=""
     mkdir -p "$out/$v"
+    [[ -f "$out/$v/seed_$s/checkpoint.pt" ]] && resume=--resume
     # shellcheck disable=SC2086
     if "$train" train --variant "$v" --seed "$s" --threads 1 --steps "$steps" --eval-every "$eval_every" \
-         --no-pictures -q --out "$out/$v/seed_$s" $extra_args > "$out/$v/seed_$s.txt" 2>&1; then
+         --no-pictures -q --out "$out/$v/seed_$s" $resume $extra_args >> "$out/$v/seed_$s.txt" 2>&1; then
       echo "done $v seed $s"
     else
       echo "FAILED $v seed $s (see $out/$v/seed_$s.txt)"
