@@ -15,6 +15,21 @@
 #define INSTA_DM_OMP(directive)
 #endif
 
+// `#pragma omp simd` is a request: clang reports a loop it could not vectorise (at -O1, under the
+// sanitizers, on another CPU) as the warning -Wpass-failed, an error under -Werror. The headers
+// with simd loops put their code between these two, so that this one warning stays theirs.
+#if defined(__clang__) && defined(__has_warning)
+#if __has_warning("-Wpass-failed")
+#define INSTA_DM_SIMD_WARNINGS_OFF \
+  _Pragma("clang diagnostic push") _Pragma("clang diagnostic ignored \"-Wpass-failed\"")
+#define INSTA_DM_SIMD_WARNINGS_ON _Pragma("clang diagnostic pop")
+#endif
+#endif
+#ifndef INSTA_DM_SIMD_WARNINGS_OFF
+#define INSTA_DM_SIMD_WARNINGS_OFF
+#define INSTA_DM_SIMD_WARNINGS_ON
+#endif
+
 namespace insta_dm {
 
 /// True when the pixel loops of this translation unit run under OpenMP.

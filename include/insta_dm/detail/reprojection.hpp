@@ -19,6 +19,8 @@
 #include "vector_math.hpp"
 #include "../se3.hpp"
 
+INSTA_DM_SIMD_WARNINGS_OFF
+
 namespace insta_dm::detail {
 
 template <class T>
@@ -138,3 +140,5 @@ Vector6<double> pose_gradient_from_sums(const Matrix3<T>& K_a, const Matrix3<T>&
 }
 
 }  // namespace insta_dm::detail
+
+INSTA_DM_SIMD_WARNINGS_ON

@@ -14,6 +14,8 @@
 #include "../tensor.hpp"
 #include "common.hpp"
 
+INSTA_DM_SIMD_WARNINGS_OFF
+
 namespace insta_dm {
 
 /// The reference's epsilon in the mean normalisation of the depth in L_s: D / (mean(D) + 1e-7).
@@ -200,3 +202,5 @@ void smoothness_loss_backward(const TensorView<const T, 4>& depth, const TensorV
 }
 
 }  // namespace insta_dm
+
+INSTA_DM_SIMD_WARNINGS_ON
