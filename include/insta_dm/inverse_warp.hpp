@@ -252,26 +252,19 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
           }
           if (!want_chain) continue;
           T gu = T(0), gv = T(0);
-          if (grad_out.warped.defined()) {
-            const auto s = bilinear_stencil(r.u, r.v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
-            for (Index c = 0; c < C; ++c) {
-              const T g = grad_out.warped(b, c, y, x);
+          // d(sum_c g_c sample_c)/d(u, v) of one sampled map (image or ref_map) and its output gradient.
+          const auto add_sampling_gradient = [&](const auto& map, const auto& grad, Index channels) {
+            const auto s = bilinear_stencil(r.u, r.v, H, W, map.stride(2), map.stride(3), opt.padding);
+            for (Index c = 0; c < channels; ++c) {
+              const T g = grad(b, c, y, x);
               if (g == T(0)) continue;
-              const T* plane = &in.image(b, c, 0, 0);
+              const T* plane = &map(b, c, 0, 0);
               gu += g * s.sample_dx(plane);
               gv += g * s.sample_dy(plane);
             }
-          }
-          if (Cr > 0 && grad_out.sampled_ref.defined()) {
-            const auto s = bilinear_stencil(r.u, r.v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
-            for (Index c = 0; c < Cr; ++c) {
-              const T g = grad_out.sampled_ref(b, c, y, x);
-              if (g == T(0)) continue;
-              const T* plane = &in.ref_map(b, c, 0, 0);
-              gu += g * s.sample_dx(plane);
-              gv += g * s.sample_dy(plane);
-            }
-          }
+          };
+          if (grad_out.warped.defined()) add_sampling_gradient(in.image, grad_out.warped, C);
+          if (Cr > 0 && grad_out.sampled_ref.defined()) add_sampling_gradient(in.ref_map, grad_out.sampled_ref, Cr);
           const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
           const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
           if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;

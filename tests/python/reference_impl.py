@@ -444,11 +444,16 @@ def objective(images, depths, masks, egos, objs, K, p_h, opt, eps=None, ambiguit
         h, n = height_loss(depths[d], masks[d], K, p_h, opt, with_count=True)
         terms["height"] = terms["height"] + h * n
         h_count += n
+    total = finish_terms(terms, t_count, h_count, opt)
+    return terms, total, directions
+
+
+def finish_terms(terms, t_count, h_count, opt):
+    """L_t and L_h as means over their valid instances (from sums), then the weighted total of eq. 1."""
     terms["translation"] = terms["translation"] / max(t_count, 1)
     terms["height"] = terms["height"] / max(h_count, 1)
     w = opt["weights"]
-    total = sum(w[k] * v for k, v in terms.items())
-    return terms, total, directions
+    return sum(w[k] * v for k, v in terms.items())
 
 
 PI = math.pi

@@ -100,10 +100,7 @@ def reference(s, opt, variant, motion_of, p_h, dtype, e):
             h, n = R.height_loss(depths[f], masks[f], K, ph, opt, with_count=True)
             terms["height"] = terms["height"] + h * n
             h_count += n
-    terms["translation"] = terms["translation"] / max(t_count, 1)
-    terms["height"] = terms["height"] / max(h_count, 1)
-    w = opt["weights"]
-    total = sum(w[k] * v for k, v in terms.items())
+    total = R.finish_terms(terms, t_count, h_count, opt)
     inputs = (torch.stack(first), torch.stack(second)) if rows else None
     return dict(terms=terms, total=total, leaves=depths + egos + [motion, ph], motion=motion, inputs=inputs,
                 rows=rows, generic=generic)
