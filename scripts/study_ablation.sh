@@ -4,19 +4,20 @@
 # learning curves (scripts/summarise_ablation.py):
 #
 #   scripts/study_ablation.sh [--steps 1200] [--seeds 0,1,2] [--jobs 2] [--eval-every 100]
-#                             [--variants full,forward,...] [--out out/study_ablation] [-- TRAIN ARGS...]
+#                             [--variants full,forward,...] [--out out/study_ablation]
+#                             [--train build/apps/insta_dm_train] [-- TRAIN ARGS...]
 #
 # Each run is `insta_dm_train train --variant V --seed S --threads 1 --steps N --eval-every E
 # TRAIN ARGS` into OUT/V/seed_S/ (its console in OUT/V/seed_S.txt). A run whose eval.json exists is
 # kept, one with a checkpoint is resumed (--resume: the same result as without the break), so the
 # command can be stopped and rerun. Writes OUT/table.md, OUT/table.json and OUT/curves.png. Needs build/apps/insta_dm_train
-# (scripts/train.sh builds it).
+# (scripts/train.sh builds it), or --train: a copy of it, so that a rebuild cannot change a study under way.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 steps=1200 seeds=0,1,2 jobs=2 eval_every=100 out=out/study_ablation
 variants=baseline,baseline+gc,inverse,inverse+gc,forward,full
-extra=()
+extra=() train=build/apps/insta_dm_train
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --steps) steps="$2"; shift 2 ;;
@@ -25,6 +26,7 @@ while [[ $# -gt 0 ]]; do
     --eval-every) eval_every="$2"; shift 2 ;;
     --variants) variants="$2"; shift 2 ;;
     --out) out="$2"; shift 2 ;;
+    --train) train="$2"; shift 2 ;;
     --) shift; extra=("$@"); break ;;
     -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "study_ablation.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
@@ -33,7 +35,6 @@ done
 for n in "$steps" "$jobs" "$eval_every"; do
   [[ "$n" =~ ^[1-9][0-9]*$ ]] || { echo "study_ablation.sh: expected a positive integer, got '$n'" >&2; exit 2; }
 done
-train=build/apps/insta_dm_train
 [[ -x $train ]] || { echo "build $train first (scripts/train.sh builds it)" >&2; exit 2; }
 mkdir -p "$out"
 printf '%s\n' "steps=$steps seeds=$seeds variants=$variants eval_every=$eval_every extra=${extra[*]:-}" > "$out/study.txt"
