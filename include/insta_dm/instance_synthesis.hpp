@@ -97,9 +97,43 @@ struct InstanceReconstructionGradInputs {
   TensorView<T, 3> object_pose;   ///< (B, N, 6)
 };
 
-struct InstanceReconstructionWorkspace {
-  std::vector<double> row_sums;  // (B, 1 + N, 12) pose sums per image: ego, then each instance
+namespace detail {
+/// One instance sample of a target pixel, kept by the backward's row pass (eq. 11, 13, 16) for the
+/// chain to P once M^ is known, and then for the scatter into I^fw and D^fw.
+template <class T>
+struct InstanceSample {
+  std::int32_t x, k;  // target column, instance
+  T u, v, z, mask;    // p_s, Z, rounded M^{fw->iw,k}
+  bool clamped;
+  T dd_da, dd_db;     // eq. 16 partials (where mask != 0)
+  T gu, gv;           // d(sum_c g_c I^{fw->iw,k}_c)/d(u, v)
+  T ddx, ddy;         // d D^fw(p_s)/d(u, v) (where mask != 0)
+  T ga;               // dL/dD^fw(p_s), for the scatter
 };
+}  // namespace detail
+
+/// Reusable scratch memory of instance_reconstruction_backward: keep one per thread of the caller
+/// and reuse it, so that no call allocates once it has seen the largest batch and, per row, the
+/// most instance samples.
+struct InstanceReconstructionWorkspace {
+  std::vector<double> row_sums;  // (B, H, 1 + N, 12) pose sums per row: ego, then each instance
+  std::vector<float> background_f;  // (B, H, W, 3): background p_s and dL/dD_s(p_s), for the scatter
+  std::vector<double> background_d;
+  std::vector<std::vector<detail::InstanceSample<float>>> samples_f;  // (B * H) instance samples per row
+  std::vector<std::vector<detail::InstanceSample<double>>> samples_d;
+};
+
+namespace detail {
+inline std::vector<float>& workspace_background(InstanceReconstructionWorkspace& ws, float) { return ws.background_f; }
+inline std::vector<double>& workspace_background(InstanceReconstructionWorkspace& ws, double) { return ws.background_d; }
+inline std::vector<std::vector<InstanceSample<float>>>& workspace_samples(InstanceReconstructionWorkspace& ws, float) {
+  return ws.samples_f;
+}
+inline std::vector<std::vector<InstanceSample<double>>>& workspace_samples(InstanceReconstructionWorkspace& ws,
+                                                                           double) {
+  return ws.samples_d;
+}
+}  // namespace detail
 
 namespace detail {
 
@@ -158,98 +192,6 @@ SynthesisFrames<T> synthesis_frames(const InstanceReconstructionInputs<T>& in, c
   return f;
 }
 
-/// Everything of one target pixel: the background sample and each instance's.
-template <class T>
-struct PixelSample {
-  Reprojection<T> r;
-  BilinearStencil<T> s;
-  T mask = T(0);      // background mask, or the rounded propagated instance mask
-  T a = T(0), b = T(0), dd = T(0), dd_da = T(0), dd_db = T(0);  // dd(a, b), a sampled, b = Z
-  bool active = false;  // instance: p_s near the mask's bounding box
-};
-
-template <class T>
-struct PixelEvaluation {
-  PixelSample<T> bg;
-  std::array<PixelSample<T>, kMaxInstancesPerImage> inst;
-  T valid = T(0);   // M^
-  T incons = T(0);  // Ddiff
-};
-
-/// dd(a, b) of one sample (eq. 16): a = `depth` at p_s, read with the sample's stencil when `depth`
-/// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
-template <class T>
-INSTA_DM_ALWAYS_INLINE void sample_inconsistency(PixelSample<T>& s, const TensorView<const T, 4>& depth,
-                          const TensorView<const T, 4>& stencil_map, Index b, Index H, Index W, Padding padding) {
-  const bool same = depth.stride(2) == stencil_map.stride(2) && depth.stride(3) == stencil_map.stride(3);
-  const auto sd = same ? s.s : bilinear_stencil(s.r.u, s.r.v, H, W, depth.stride(2), depth.stride(3), padding);
-  s.a = sd.sample(&depth(b, 0, 0, 0));
-  s.b = s.r.z;
-  s.dd = depth_inconsistency_partials<T>(s.a, s.b, s.dd_da, s.dd_db);
-}
-
-/// Pixels per chunk of the row passes of the reconstruction (stack buffers).
-constexpr Index kRowChunk = 256;
-
-/// For the pixels x0 .. x0 + n - 1 of row y of image b: bit k of cand[j] is set where instance k's
-/// p_s falls near its mask's bounding box, the test of evaluate_pixel on the same coordinates
-/// (detail::reproject_row, bit-identical to reproject_pixel), a row at a time and vectorised, so
-/// that the per-pixel work of an instance is spent only near it.
-template <class T>
-void instance_candidates(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, T min_depth,
-                         Index b, Index y, Index x0, Index n, Index N, std::uint32_t* cand) {
-  T us[kRowChunk], vs[kRowChunk], zs[kRowChunk];
-  for (Index j = 0; j < n; ++j) cand[j] = 0;
-  for (Index k = 0; k < N; ++k) {
-    const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
-    if (fi.x0 > fi.x1) continue;
-    reproject_row(fi.proj, x0, n, T(y), &in.target_depth(b, 0, y, x0), in.target_depth.stride(3), min_depth, us, vs,
-                  zs);
-    const T lx = T(fi.x0 - 1), hx = T(fi.x1 + 1), ly = T(fi.y0 - 1), hy = T(fi.y1 + 1);
-    const std::uint32_t bit = std::uint32_t(1) << k;
-    for (Index j = 0; j < n; ++j)
-      if (us[j] > lx && us[j] < hx && vs[j] > ly && vs[j] < hy) cand[j] |= bit;
-  }
-}
-
-/// `candidates`: the instances to consider (instance_candidates); the others are inactive, as the
-/// box test would find them.
-template <class T>
-void evaluate_pixel(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f, const Options& opt,
-                    Index b, Index y, Index x, Index N, Index H, Index W, PixelEvaluation<T>& e,
-                    std::uint32_t candidates = ~std::uint32_t(0)) {
-  const T min_depth = T(opt.min_depth);
-  const T d = in.target_depth(b, 0, y, x);
-  auto& bg = e.bg;
-  bg.r = reproject_pixel(f.ego[static_cast<std::size_t>(b)], T(x), T(y), d, min_depth);
-  bg.s = bilinear_stencil(bg.r.u, bg.r.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
-  bg.mask = in.background(b, 0, y, x);
-  const bool in_view = bg.r.u >= T(0) && bg.r.u <= T(W - 1) && bg.r.v >= T(0) && bg.r.v <= T(H - 1);
-  e.valid = opt.background_validity == BackgroundValidity::mask || in_view ? bg.mask : T(0);
-  e.incons = T(0);
-  if (bg.mask != T(0)) {
-    sample_inconsistency(bg, in.source_depth, in.source_image, b, H, W, opt.padding);
-    e.incons += bg.mask * bg.dd;
-  }
-  for (Index k = 0; k < N; ++k) {
-    const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
-    auto& s = e.inst[static_cast<std::size_t>(k)];
-    s.active = false;
-    s.mask = T(0);
-    if (fi.x0 > fi.x1 || !((candidates >> k) & 1u)) continue;
-    s.r = reproject_pixel(fi.proj, T(x), T(y), d, min_depth);
-    if (!(s.r.u > T(fi.x0 - 1) && s.r.u < T(fi.x1 + 1) && s.r.v > T(fi.y0 - 1) && s.r.v < T(fi.y1 + 1))) continue;
-    s.active = true;
-    s.s = bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
-    s.mask = round_sampled_mask(s.s.sample(&in.warped_masks(b, k, 0, 0)), opt.mask_rounding);
-    e.valid += s.mask;
-    if (s.mask != T(0)) {
-      sample_inconsistency(s, in.warped_depth, in.warped_masks, b, H, W, opt.padding);
-      e.incons += s.mask * s.dd;
-    }
-  }
-}
-
 /// Instance k's value in channel c, sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
 /// its derivatives along u and v (always written): the kernel of masked_sample and of the backward.
 template <class T>
@@ -278,6 +220,93 @@ T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
     (*J_value_uv)(0, 1) = dv;
   }
   return v;
+}
+
+/// One sample of a target pixel: p_s = (u, v), Z, the stencil `s` into the sampled map (source_image
+/// for the background, warped_masks for an instance), its mask (M^0, or the rounded M^{fw->iw,k} of
+/// eq. 13) and, where the mask is nonzero, dd(a, b) of eq. 16 with a read by the depth stencil sd.
+template <class T>
+struct Sample {
+  T u, v, z;
+  bool clamped;
+  BilinearStencil<T> s, sd;
+  T mask, dd, dd_da, dd_db;
+};
+
+/// dd(a, b) of one sample (eq. 16): a = `depth` at p_s, read with the sample's stencil when `depth`
+/// has the layout of `stencil_map` (the map the stencil was built for), b = Z.
+template <class T>
+INSTA_DM_ALWAYS_INLINE void sample_inconsistency(Sample<T>& s, const TensorView<const T, 4>& depth,
+                                                 const TensorView<const T, 4>& stencil_map, Index b, Index H, Index W,
+                                                 Padding padding) {
+  const bool same = depth.stride(2) == stencil_map.stride(2) && depth.stride(3) == stencil_map.stride(3);
+  s.sd = same ? s.s : bilinear_stencil(s.u, s.v, H, W, depth.stride(2), depth.stride(3), padding);
+  s.dd = depth_inconsistency_partials<T>(s.sd.sample(&depth(b, 0, 0, 0)), s.z, s.dd_da, s.dd_db);
+}
+
+/// Pixels per chunk of the row passes of the reconstruction (stack buffers).
+constexpr Index kRowChunk = 256;
+
+/// The samples of the pixels x0 .. x0 + n - 1 of row y of image b (n <= kRowChunk): coordinates a
+/// row at a time (detail::reproject_row, vectorised), then the gathers. First the background sample
+/// of every pixel, then each instance's (k ascending), so that the sums of eq. 12, 14 and 17 add in
+/// the order background, k = 0, 1, ... at every pixel. An instance is sampled only where p_s falls
+/// inside its mask's bounding box plus one pixel (elsewhere every tap reads 0). Fills valid (M^,
+/// eq. 14) and incons (Ddiff, eq. 17); on_background(j, sample) and on_instance(j, k, sample) see
+/// each sample.
+template <class T, class OnBackground, class OnInstance>
+INSTA_DM_ALWAYS_INLINE void evaluate_chunk(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f,
+                                           const Options& opt, Index b, Index y, Index x0, Index n, Index N, Index H,
+                                           Index W, T* valid, T* incons, OnBackground&& on_background,
+                                           OnInstance&& on_instance) {
+  const T min_depth = T(opt.min_depth);
+  const T* depth = &in.target_depth(b, 0, y, x0);
+  const Index ds = in.target_depth.stride(3);
+  T us[kRowChunk], vs[kRowChunk], zs[kRowChunk], cl[kRowChunk];
+  const auto sample_at = [&](Index j) {
+    Sample<T> s;
+    s.u = us[j];
+    s.v = vs[j];
+    s.z = zs[j];
+    s.clamped = cl[j] != T(0);
+    return s;
+  };
+  // background: I^iw,0 (eq. 10), its part of M^ (eq. 14) and of Ddiff (eq. 17)
+  reproject_row(f.ego[static_cast<std::size_t>(b)], x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
+  const bool mask_only = opt.background_validity == BackgroundValidity::mask;
+  for (Index j = 0; j < n; ++j) {
+    Sample<T> s = sample_at(j);
+    s.s = bilinear_stencil(s.u, s.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
+    s.mask = in.background(b, 0, y, x0 + j);
+    const bool in_view = s.u >= T(0) && s.u <= T(W - 1) && s.v >= T(0) && s.v <= T(H - 1);
+    valid[j] = mask_only || in_view ? s.mask : T(0);
+    incons[j] = T(0);
+    if (s.mask != T(0)) {
+      sample_inconsistency(s, in.source_depth, in.source_image, b, H, W, opt.padding);
+      incons[j] += s.mask * s.dd;
+    }
+    on_background(j, s);
+  }
+  // instances: I^{fw->iw,k} (eq. 11), M^k (eq. 13), their parts of eq. 14 and 17
+  for (Index k = 0; k < N; ++k) {
+    const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
+    if (fi.x0 > fi.x1) continue;
+    reproject_row(fi.proj, x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
+    const T lx = T(fi.x0 - 1), hx = T(fi.x1 + 1), ly = T(fi.y0 - 1), hy = T(fi.y1 + 1);
+    const T* mask = &in.warped_masks(b, k, 0, 0);
+    for (Index j = 0; j < n; ++j) {
+      if (!(us[j] > lx && us[j] < hx && vs[j] > ly && vs[j] < hy)) continue;
+      Sample<T> s = sample_at(j);
+      s.s = bilinear_stencil(s.u, s.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
+      s.mask = round_sampled_mask(s.s.sample(mask), opt.mask_rounding);
+      valid[j] += s.mask;
+      if (s.mask != T(0)) {
+        sample_inconsistency(s, in.warped_depth, in.warped_masks, b, H, W, opt.padding);
+        incons[j] += s.mask * s.dd;
+      }
+      on_instance(j, k, s);
+    }
+  }
 }
 
 template <class T>
@@ -329,29 +358,36 @@ void instance_reconstruction(const InstanceReconstructionInputs<T>& in, const In
   detail::check_optional_shape(fn, "weight", out.weight, {B, 1, H, W});
   detail::check_optional_shape(fn, "propagated_masks", out.propagated_masks, {B, N, H, W});
   const auto frames = detail::synthesis_frames(in, opt, B, N, H, W);
+  const auto& rec = out.reconstruction;
+  const bool want_prop = out.propagated_masks.defined();
 
-  INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+  INSTA_DM_OMP(parallel for collapse(2) schedule(dynamic, 8))
   for (Index b = 0; b < B; ++b) {
     for (Index y = 0; y < H; ++y) {
-      detail::PixelEvaluation<T> e;
-      std::uint32_t cand[detail::kRowChunk];
-      for (Index x = 0; x < W; ++x) {
-        if (x % detail::kRowChunk == 0)
-          detail::instance_candidates(in, frames, T(opt.min_depth), b, y, x, std::min(detail::kRowChunk, W - x), N, cand);
-        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e, cand[x % detail::kRowChunk]);
-        for (Index c = 0; c < C; ++c) {
-          T v = e.bg.mask != T(0) ? e.bg.mask * e.bg.s.sample(&in.source_image(b, c, 0, 0)) : T(0);
-          for (Index k = 0; k < N; ++k) {
-            const auto& s = e.inst[static_cast<std::size_t>(k)];
-            if (s.active) v += detail::masked_sample(s.s, &in.warped_masks(b, k, 0, 0), &in.warped_image(b, c, 0, 0));
-          }
-          out.reconstruction(b, c, y, x) = v;
+      T valid[detail::kRowChunk], incons[detail::kRowChunk];
+      for (Index x0 = 0; x0 < W; x0 += detail::kRowChunk) {
+        const Index n = std::min(detail::kRowChunk, W - x0);
+        if (want_prop)
+          for (Index k = 0; k < N; ++k)
+            for (Index j = 0; j < n; ++j) out.propagated_masks(b, k, y, x0 + j) = T(0);
+        detail::evaluate_chunk(
+            in, frames, opt, b, y, x0, n, N, H, W, valid, incons,
+            [&](Index j, const detail::Sample<T>& s) {  // eq. 10
+              for (Index c = 0; c < C; ++c)
+                rec(b, c, y, x0 + j) = s.mask != T(0) ? s.mask * s.s.sample(&in.source_image(b, c, 0, 0)) : T(0);
+            },
+            [&](Index j, Index k, const detail::Sample<T>& s) {  // eq. 11, summed by eq. 12
+              const T* mask = &in.warped_masks(b, k, 0, 0);
+              for (Index c = 0; c < C; ++c)
+                rec(b, c, y, x0 + j) += detail::masked_sample(s.s, mask, &in.warped_image(b, c, 0, 0));
+              if (want_prop) out.propagated_masks(b, k, y, x0 + j) = s.mask;
+            });
+        for (Index j = 0; j < n; ++j) {
+          const Index x = x0 + j;
+          if (out.valid_mask.defined()) out.valid_mask(b, 0, y, x) = valid[j];
+          if (out.inconsistency.defined()) out.inconsistency(b, 0, y, x) = incons[j];
+          if (out.weight.defined()) out.weight(b, 0, y, x) = (T(1) - incons[j]) * valid[j];  // eq. 18
         }
-        if (out.valid_mask.defined()) out.valid_mask(b, 0, y, x) = e.valid;
-        if (out.inconsistency.defined()) out.inconsistency(b, 0, y, x) = e.incons;
-        if (out.weight.defined()) out.weight(b, 0, y, x) = (T(1) - e.incons) * e.valid;
-        if (out.propagated_masks.defined())
-          for (Index k = 0; k < N; ++k) out.propagated_masks(b, k, y, x) = e.inst[static_cast<std::size_t>(k)].mask;
       }
     }
   }
@@ -379,141 +415,212 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
   detail::check_optional_shape(fn, "grad_in.object_pose", grad_in.object_pose, {B, N, 6});
   const auto frames = detail::synthesis_frames(in, opt, B, N, H, W);
   const auto& g_rec = grad_out.reconstruction;
-
-  // dL/dDdiff at a pixel: direct, plus through V = (1 - Ddiff) M^.
-  const auto grad_incons = [&](Index b, Index y, Index x, const detail::PixelEvaluation<T>& e) {
-    T g = grad_out.inconsistency.defined() ? grad_out.inconsistency(b, 0, y, x) : T(0);
-    if (grad_out.weight.defined()) g -= e.valid * grad_out.weight(b, 0, y, x);
-    return g;
-  };
-
-  // One pass over the target pixels, one image per thread: the scatters into the sampled maps of
-  // image b stay within that image, so they are race-free, and every sum runs in pixel order
-  // whatever the thread count (bitwise deterministic). The price: no parallelism below B images.
-  const TensorView<T, 4>* scatter_dst[4] = {&grad_in.source_image, &grad_in.source_depth, &grad_in.warped_image,
-                                            &grad_in.warped_depth};
   const bool want_ego = grad_in.ego_pose.defined(), want_obj = grad_in.object_pose.defined();
   const bool want_pose = want_ego || want_obj;
+  const bool want_background =
+      (grad_in.source_image.defined() && g_rec.defined()) || grad_in.source_depth.defined();
   const Index slots = 1 + N;
-  ws.row_sums.assign(static_cast<std::size_t>(B * slots * 12), 0.0);
-  const auto same_layout = [](const auto& a, const auto& b) {
-    return a.stride(2) == b.stride(2) && a.stride(3) == b.stride(3);
-  };
-  INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+  if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * slots * 12), 0.0);
+  auto& bg_buf = detail::workspace_background(ws, T());
+  if (want_background && bg_buf.size() < static_cast<std::size_t>(3 * B * H * W))
+    bg_buf.resize(static_cast<std::size_t>(3 * B * H * W));
+  auto& samples = detail::workspace_samples(ws, T());
+  if (samples.size() < static_cast<std::size_t>(B * H)) samples.resize(static_cast<std::size_t>(B * H));
+
+  // 1. One pass over the target rows, each row on its own (any thread, any order): the samples, M^,
+  // then dL/dDdiff = g_incons - M^ g_weight (through V = (1 - Ddiff) M^), the chain to P and from
+  // there to D_t (written) and to the row's pose sums; the background's p_s and dL/dD_s(p_s) and the
+  // instance samples are kept for step 2.
+  INSTA_DM_OMP(parallel for collapse(2) schedule(dynamic, 8))
   for (Index b = 0; b < B; ++b) {
-    for (const TensorView<T, 4>* dst : scatter_dst)
-      if (dst->defined())
-        for (Index c = 0; c < dst->size(1); ++c)
-          for (Index y = 0; y < H; ++y)
-            for (Index x = 0; x < W; ++x) (*dst)(b, c, y, x) = T(0);
-    double* sums = &ws.row_sums[static_cast<std::size_t>(b * slots * 12)];
-    detail::PixelEvaluation<T> e;
-    std::uint32_t cand[detail::kRowChunk];
     for (Index y = 0; y < H; ++y) {
-      for (Index x = 0; x < W; ++x) {
-        if (x % detail::kRowChunk == 0)
-          detail::instance_candidates(in, frames, T(opt.min_depth), b, y, x, std::min(detail::kRowChunk, W - x), N, cand);
-        detail::evaluate_pixel(in, frames, opt, b, y, x, N, H, W, e, cand[x % detail::kRowChunk]);
-        const T d = in.target_depth(b, 0, y, x);
-        const T gi = grad_incons(b, y, x, e);
-        T g_d = T(0);
-        // chain (du, dv, dZ) of one sample to P, then to d and the pose sums of `slot`
-        const auto chain = [&](const detail::Reprojection<T>& r, T gu, T gv, T gz, Index slot) {
-          g_d += detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? sums + slot * 12 : nullptr);
+      auto& row = samples[static_cast<std::size_t>(b * H + y)];
+      row.clear();
+      double* sums = want_pose ? &ws.row_sums[static_cast<std::size_t>((b * H + y) * slots * 12)] : nullptr;
+      T* bg_row = want_background ? &bg_buf[static_cast<std::size_t>(3 * (b * H + y) * W)] : nullptr;
+      const auto& ego = frames.ego[static_cast<std::size_t>(b)];
+      for (Index x0 = 0; x0 < W; x0 += detail::kRowChunk) {
+        const Index n = std::min(detail::kRowChunk, W - x0);
+        T valid[detail::kRowChunk], incons[detail::kRowChunk], g_d[detail::kRowChunk], gi[detail::kRowChunk];
+        // the background sample of each pixel: p_s, Z, M^0, eq. 16 partials, d D_s(p_s)/d(u, v), and
+        // d(M^0 sum_c g_c I_s,c(p_s))/d(u, v) (eq. 10)
+        T bu[detail::kRowChunk], bv[detail::kRowChunk], bz[detail::kRowChunk], bmask[detail::kRowChunk];
+        T bda[detail::kRowChunk], bdb[detail::kRowChunk], bddx[detail::kRowChunk], bddy[detail::kRowChunk];
+        T bgu[detail::kRowChunk], bgv[detail::kRowChunk];
+        bool bcl[detail::kRowChunk];
+        const std::size_t first = row.size();
+        detail::evaluate_chunk(
+            in, frames, opt, b, y, x0, n, N, H, W, valid, incons,
+            [&](Index j, const detail::Sample<T>& s) {
+              bu[j] = s.u;
+              bv[j] = s.v;
+              bz[j] = s.z;
+              bcl[j] = s.clamped;
+              bmask[j] = s.mask;
+              T gu = T(0), gv = T(0);
+              if (s.mask != T(0)) {
+                bda[j] = s.dd_da;
+                bdb[j] = s.dd_db;
+                bddx[j] = s.sd.sample_dx(&in.source_depth(b, 0, 0, 0));
+                bddy[j] = s.sd.sample_dy(&in.source_depth(b, 0, 0, 0));
+                if (g_rec.defined())
+                  for (Index c = 0; c < C; ++c) {
+                    const T g = s.mask * g_rec(b, c, y, x0 + j);
+                    const T* plane = &in.source_image(b, c, 0, 0);
+                    gu += g * s.s.sample_dx(plane);
+                    gv += g * s.s.sample_dy(plane);
+                  }
+              }
+              bgu[j] = gu;
+              bgv[j] = gv;
+            },
+            [&](Index j, Index k, const detail::Sample<T>& s) {  // d(sum_i w_i M_i I^fw_i)/d(u, v), eq. 11
+              detail::InstanceSample<T> r;
+              r.x = static_cast<std::int32_t>(x0 + j);
+              r.k = static_cast<std::int32_t>(k);
+              r.u = s.u;
+              r.v = s.v;
+              r.z = s.z;
+              r.mask = s.mask;
+              r.clamped = s.clamped;
+              r.gu = r.gv = r.dd_da = r.dd_db = r.ddx = r.ddy = r.ga = T(0);
+              if (g_rec.defined()) {
+                const T* mask = &in.warped_masks(b, k, 0, 0);
+                for (Index c = 0; c < C; ++c) {
+                  const T g = g_rec(b, c, y, x0 + j);
+                  T du, dv;
+                  detail::masked_sample_partials(s.s, mask, &in.warped_image(b, c, 0, 0), du, dv);
+                  r.gu += g * du;
+                  r.gv += g * dv;
+                }
+              }
+              if (s.mask != T(0)) {
+                r.dd_da = s.dd_da;
+                r.dd_db = s.dd_db;
+                r.ddx = s.sd.sample_dx(&in.warped_depth(b, 0, 0, 0));
+                r.ddy = s.sd.sample_dy(&in.warped_depth(b, 0, 0, 0));
+              }
+              row.push_back(r);
+            });
+        // chain (du, dv, dZ) of one sample to P, then to D_t and the pose sums of `slot`
+        const auto chain = [&](Index j, const detail::ReprojectionFrame<T>& f, T u, T v, T z, bool clamped, T gu,
+                               T gv, T gz, Index slot) {
+          const Index x = x0 + j;
+          const detail::Reprojection<T> r{detail::reprojection_direction(f, T(x), T(y)), u, v, z, clamped};
+          g_d[j] += detail::reprojection_backward(r, gu, gv, gz, in.target_depth(b, 0, y, x), x, y,
+                                                  sums ? sums + slot * 12 : nullptr);
         };
-        // background: I^iw,0 = M^0 I_s(p_s), dd(D_s(p_s), Z)
-        if (e.bg.mask != T(0)) {
-          const auto& st = e.bg.s;  // built with source_image's strides
-          T gu = T(0), gv = T(0);
-          if (g_rec.defined()) {
-            const auto sg = grad_in.source_image.defined() && !same_layout(grad_in.source_image, in.source_image)
-                                ? bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, grad_in.source_image.stride(2),
-                                                   grad_in.source_image.stride(3), opt.padding)
-                                : st;
-            for (Index c = 0; c < C; ++c) {
-              const T g = e.bg.mask * g_rec(b, c, y, x);
-              const T* plane = &in.source_image(b, c, 0, 0);
-              gu += g * st.sample_dx(plane);
-              gv += g * st.sample_dy(plane);
-              if (grad_in.source_image.defined()) sg.scatter(&grad_in.source_image(b, c, 0, 0), g);
-            }
-          }
-          const T ga = gi * e.bg.mask * e.bg.dd_da, gz = gi * e.bg.mask * e.bg.dd_db;
-          if (ga != T(0)) {
-            const auto sd = same_layout(in.source_depth, in.source_image)
-                                ? st
-                                : bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, in.source_depth.stride(2),
-                                                   in.source_depth.stride(3), opt.padding);
-            gu += ga * sd.sample_dx(&in.source_depth(b, 0, 0, 0));
-            gv += ga * sd.sample_dy(&in.source_depth(b, 0, 0, 0));
-            if (grad_in.source_depth.defined()) {
-              const auto sg = same_layout(grad_in.source_depth, in.source_depth)
-                                  ? sd
-                                  : bilinear_stencil(e.bg.r.u, e.bg.r.v, H, W, grad_in.source_depth.stride(2),
-                                                     grad_in.source_depth.stride(3), opt.padding);
-              sg.scatter(&grad_in.source_depth(b, 0, 0, 0), ga);
-            }
-          }
-          chain(e.bg.r, gu, gv, gz, 0);
-        }
-        // instances: sum_i w_i M_i I^fw_i, dd(D^fw(p_s), Z)
-        for (Index k = 0; k < N; ++k) {
-          const auto& s = e.inst[static_cast<std::size_t>(k)];
-          if (!s.active) continue;
-          const T* mask = &in.warped_masks(b, k, 0, 0);
-          T gu = T(0), gv = T(0);
-          if (g_rec.defined()) {
-            const auto sg = grad_in.warped_image.defined() && !same_layout(grad_in.warped_image, in.warped_image)
-                                ? bilinear_stencil(s.r.u, s.r.v, H, W, grad_in.warped_image.stride(2),
-                                                   grad_in.warped_image.stride(3), opt.padding)
-                                : s.s;
-            for (Index c = 0; c < C; ++c) {
-              const T g = g_rec(b, c, y, x);
-              T du, dv;
-              detail::masked_sample_partials(s.s, mask, &in.warped_image(b, c, 0, 0), du, dv);
-              gu += g * du;
-              gv += g * dv;
-              if (grad_in.warped_image.defined()) {
-                T* plane = &grad_in.warped_image(b, c, 0, 0);
-                for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.s.offset[t]] * g;
-              }
-            }
-          }
-          T gz = T(0);
-          if (s.mask != T(0)) {
-            const T ga = gi * s.mask * s.dd_da;
-            gz = gi * s.mask * s.dd_db;
+        // background: dd(D_s(p_s), Z) of eq. 16 weighted by M^0 in eq. 17
+        for (Index j = 0; j < n; ++j) {
+          const Index x = x0 + j;
+          T g = grad_out.inconsistency.defined() ? grad_out.inconsistency(b, 0, y, x) : T(0);
+          if (grad_out.weight.defined()) g -= valid[j] * grad_out.weight(b, 0, y, x);
+          gi[j] = g;
+          g_d[j] = T(0);
+          T ga = T(0);
+          if (bmask[j] != T(0)) {
+            ga = g * bmask[j] * bda[j];
+            const T gz = g * bmask[j] * bdb[j];
+            T gu = bgu[j], gv = bgv[j];
             if (ga != T(0)) {
-              const auto sd = same_layout(in.warped_depth, in.warped_masks)
-                                  ? s.s
-                                  : bilinear_stencil(s.r.u, s.r.v, H, W, in.warped_depth.stride(2),
-                                                     in.warped_depth.stride(3), opt.padding);
-              gu += ga * sd.sample_dx(&in.warped_depth(b, 0, 0, 0));
-              gv += ga * sd.sample_dy(&in.warped_depth(b, 0, 0, 0));
-              if (grad_in.warped_depth.defined()) {
-                const auto sg = same_layout(grad_in.warped_depth, in.warped_depth)
-                                    ? sd
-                                    : bilinear_stencil(s.r.u, s.r.v, H, W, grad_in.warped_depth.stride(2),
-                                                       grad_in.warped_depth.stride(3), opt.padding);
-                sg.scatter(&grad_in.warped_depth(b, 0, 0, 0), ga);
-              }
+              gu += ga * bddx[j];
+              gv += ga * bddy[j];
+            }
+            chain(j, ego, bu[j], bv[j], bz[j], bcl[j], gu, gv, gz, 0);
+          }
+          if (bg_row) {
+            bg_row[3 * x] = bu[j];
+            bg_row[3 * x + 1] = bv[j];
+            bg_row[3 * x + 2] = ga;
+          }
+        }
+        // instances (k ascending at every pixel): dd(D^fw(p_s), Z) weighted by M^k in eq. 17
+        for (std::size_t i = first; i < row.size(); ++i) {
+          auto& r = row[i];
+          const Index j = r.x - x0;
+          T gu = r.gu, gv = r.gv, gz = T(0);
+          if (r.mask != T(0)) {
+            r.ga = gi[j] * r.mask * r.dd_da;
+            gz = gi[j] * r.mask * r.dd_db;
+            if (r.ga != T(0)) {
+              gu += r.ga * r.ddx;
+              gv += r.ga * r.ddy;
             }
           }
-          chain(s.r, gu, gv, gz, 1 + k);
+          chain(j, frames.inst[static_cast<std::size_t>(b * N + r.k)].proj, r.u, r.v, r.z, r.clamped, gu, gv, gz,
+                1 + r.k);
         }
-        if (grad_in.target_depth.defined()) grad_in.target_depth(b, 0, y, x) = g_d;
+        if (grad_in.target_depth.defined())
+          for (Index j = 0; j < n; ++j) grad_in.target_depth(b, 0, y, x0 + j) = g_d[j];
       }
     }
   }
+
+  // 2. The scatters into the sampled maps, one (image, map, channel) plane per iteration from the
+  // kept samples, race-free, rows in order whatever the thread count (bitwise deterministic).
+  const auto same_layout = [](const auto& a, const auto& b) {
+    return a.stride(2) == b.stride(2) && a.stride(3) == b.stride(3);
+  };
+  const Index planes = 2 * C + 2;  // source_image (C), source_depth, warped_image (C), warped_depth
+  INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+  for (Index i = 0; i < B * planes; ++i) {
+    const Index b = i / planes, p = i % planes;
+    const bool source = p <= C, depth = p == C || p == planes - 1;
+    const Index c = depth ? 0 : (source ? p : p - C - 1);
+    const TensorView<T, 4>& dst = source ? (depth ? grad_in.source_depth : grad_in.source_image)
+                                         : (depth ? grad_in.warped_depth : grad_in.warped_image);
+    if (!dst.defined()) continue;
+    for (Index y = 0; y < H; ++y)
+      for (Index x = 0; x < W; ++x) dst(b, c, y, x) = T(0);
+    if (!depth && !g_rec.defined()) continue;
+    T* plane = &dst(b, c, 0, 0);
+    const Index sy = dst.stride(2), sx = dst.stride(3);
+    for (Index y = 0; y < H; ++y) {
+      if (source) {  // background: M^0 g_rec into I_s, dL/dD_s(p_s) into D_s
+        const T* bg_row = &bg_buf[static_cast<std::size_t>(3 * (b * H + y) * W)];
+        for (Index x = 0; x < W; ++x) {
+          const T mask = in.background(b, 0, y, x);
+          const T g = depth ? bg_row[3 * x + 2] : (mask != T(0) ? mask * g_rec(b, c, y, x) : T(0));
+          if (g == T(0)) continue;
+          bilinear_stencil(bg_row[3 * x], bg_row[3 * x + 1], H, W, sy, sx, opt.padding).scatter(plane, g);
+        }
+      } else {  // instances: w_i M_i g_rec into I^fw (the adjoint of masked_sample), dL/dD^fw(p_s) into D^fw
+        for (const auto& r : samples[static_cast<std::size_t>(b * H + y)]) {
+          if (depth) {
+            if (r.ga != T(0)) bilinear_stencil(r.u, r.v, H, W, sy, sx, opt.padding).scatter(plane, r.ga);
+            continue;
+          }
+          const T g = g_rec(b, c, y, r.x);
+          if (g == T(0)) continue;
+          const T* mask = &in.warped_masks(b, r.k, 0, 0);
+          const auto s = bilinear_stencil(r.u, r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3),
+                                          opt.padding);
+          const auto sg = same_layout(dst, in.warped_masks) ? s : bilinear_stencil(r.u, r.v, H, W, sy, sx, opt.padding);
+          for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.offset[t]] * g;
+        }
+      }
+    }
+  }
+
   if (!want_pose) return;
+  // Pose gradients from the per-row sums, reduced in row order (detail::pose_gradient_from_sums).
   for (Index b = 0; b < B; ++b) {
-    const double* sum = &ws.row_sums[static_cast<std::size_t>(b * slots * 12)];
     const Matrix3<T>& K = frames.K[static_cast<std::size_t>(b)];
+    const auto slot_sum = [&](Index slot, double* sum) {
+      for (int t = 0; t < 12; ++t) sum[t] = 0.0;
+      for (Index y = 0; y < H; ++y) {
+        const double* src = &ws.row_sums[static_cast<std::size_t>(((b * H + y) * slots + slot) * 12)];
+        for (int t = 0; t < 12; ++t) sum[t] += src[t];
+      }
+    };
+    double sum[12];
+    slot_sum(0, sum);
     Vector6<double> g_ego =
         detail::pose_gradient_from_sums<T>(K, K, frames.ego_pose[static_cast<std::size_t>(b)].template tail<3>(), sum);
     for (Index k = 0; k < N; ++k) {
       const auto& fi = frames.inst[static_cast<std::size_t>(b * N + k)];
-      Vector6<double> g = detail::pose_gradient_from_sums<T>(K, K, fi.pose.template tail<3>(), sum + (1 + k) * 12);
+      slot_sum(1 + k, sum);
+      Vector6<double> g = detail::pose_gradient_from_sums<T>(K, K, fi.pose.template tail<3>(), sum);
       if (opt.object_motion == ObjectMotion::translation_only) {
         g_ego.template tail<3>() += g.template tail<3>();
         g.template tail<3>().setZero();

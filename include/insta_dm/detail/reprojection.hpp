@@ -79,12 +79,23 @@ INSTA_DM_ALWAYS_INLINE Reprojection<T> reproject_pixel(const ReprojectionFrame<T
   return r;
 }
 
+/// q of reproject_pixel (P = d q + c) alone, by the same operations: the backward of a row whose
+/// coordinates came from reproject_row needs it for dL/dd = dL/dP . q.
+template <class T>
+INSTA_DM_ALWAYS_INLINE Vector3<T> reprojection_direction(const ReprojectionFrame<T>& f, T x, T y) {
+  const T bx = f.S(0, 0) * x + f.S(0, 1) * y + f.S(0, 2);
+  const T by = f.S(1, 1) * y + f.S(1, 2);
+  const Vector3<T> e = f.E.col(0) * x + f.E.col(1) * y + f.E.col(2);
+  return Vector3<T>(bx + e(0), by + e(1), T(1) + e(2));
+}
+
 /// reproject_pixel for the pixels x = x0 .. x0 + n - 1 of row y (depth[j * depth_stride] their
 /// depths): u, v and Z, the same values bit for bit (the same operations in the same order), a
 /// row at a time so that the loop vectorises (branch-free: both sides of the clamp are computed).
+/// `clamped`, when given, receives 1 where reproject_pixel's `clamped` holds, else 0.
 template <class T>
 void reproject_row(const ReprojectionFrame<T>& f, Index x0, Index n, T y, const T* depth, Index depth_stride,
-                   T min_depth, T* u, T* v, T* z) {
+                   T min_depth, T* u, T* v, T* z, T* clamped = nullptr) {
   const T s00 = f.S(0, 0), s01y = f.S(0, 1) * y, s02 = f.S(0, 2), by = f.S(1, 1) * y + f.S(1, 2);
   const T e0y = f.E(0, 1) * y, e1y = f.E(1, 1) * y, e2y = f.E(2, 1) * y;
   const T e00 = f.E(0, 0), e10 = f.E(1, 0), e20 = f.E(2, 0), e02 = f.E(0, 2), e12 = f.E(1, 2), e22 = f.E(2, 2);
@@ -95,19 +106,26 @@ void reproject_row(const ReprojectionFrame<T>& f, Index x0, Index n, T y, const 
     const T ex = e00 * x + e0y + e02, ey = e10 * x + e1y + e12, ez = e20 * x + e2y + e22;
     const T dx = d * ex + c0, dy = d * ey + c1, dz = d * ez + c2;
     const T Pz = d + dz;
-    const bool clamped = Pz < min_depth;
-    const T zz = select(clamped, min_depth, Pz);
+    const bool is_clamped = Pz < min_depth;
+    const T zz = select(is_clamped, min_depth, Pz);
     const T un = bx + (dx - bx * dz) / zz, vn = by + (dy - by * dz) / zz;
     const T uc = (d * bx + dx) / zz, vc = (d * by + dy) / zz;
-    u[j] = select(clamped, uc, un);
-    v[j] = select(clamped, vc, vn);
+    u[j] = select(is_clamped, uc, un);
+    v[j] = select(is_clamped, vc, vn);
     z[j] = zz;
+    return is_clamped;
   };
-  if (depth_stride == 1) {  // contiguous rows: the loop vectorises
+  if (depth_stride == 1 && clamped) {  // contiguous rows: the loops vectorise
+    INSTA_DM_OMP(simd)
+    for (Index j = 0; j < n; ++j) clamped[j] = select(pixel(j, depth[j]), T(1), T(0));
+  } else if (depth_stride == 1) {
     INSTA_DM_OMP(simd)
     for (Index j = 0; j < n; ++j) pixel(j, depth[j]);
   } else {
-    for (Index j = 0; j < n; ++j) pixel(j, depth[j * depth_stride]);
+    for (Index j = 0; j < n; ++j) {
+      const bool c = pixel(j, depth[j * depth_stride]);
+      if (clamped) clamped[j] = c ? T(1) : T(0);
+    }
   }
 }
 
