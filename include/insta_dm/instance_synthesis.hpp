@@ -31,6 +31,7 @@
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include <Eigen/Core>
@@ -48,6 +49,8 @@
 #include "sampling.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
+
+INSTA_DM_SIMD_WARNINGS_OFF
 
 namespace insta_dm {
 
@@ -170,19 +173,30 @@ SynthesisFrames<T> synthesis_frames(const InstanceReconstructionInputs<T>& in, c
       fi.proj = reprojection_frame<T>(K, K, euler2mat<T>(fi.pose.template tail<3>()), fi.pose.template head<3>());
     }
   }
-  // Bounding boxes of the warped masks.
+  // Bounding boxes of the warped masks: per row a count of the nonzero values (vectorised), then
+  // the first and the last one of the rows that have any.
   INSTA_DM_OMP(parallel for schedule(dynamic, 1))
   for (Index i = 0; i < B * N; ++i) {
-    const Index b = i / N, k = i % N;
+    const Index b = i / N, k = i % N, sx = in.warped_masks.stride(3);
     Index x0 = W, x1 = -1, y0 = H, y1 = -1;
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x)
-        if (in.warped_masks(b, k, y, x) != T(0)) {
-          x0 = std::min(x0, x);
-          x1 = std::max(x1, x);
-          y0 = std::min(y0, y);
-          y1 = std::max(y1, y);
-        }
+    for (Index y = 0; y < H; ++y) {
+      const T* row = &in.warped_masks(b, k, y, 0);
+      Index nonzero = 0;
+      if (sx == 1) {
+        INSTA_DM_OMP(simd reduction(+ : nonzero))
+        for (Index x = 0; x < W; ++x) nonzero += row[x] != T(0);
+      } else {
+        for (Index x = 0; x < W; ++x) nonzero += row[x * sx] != T(0);
+      }
+      if (nonzero == 0) continue;
+      Index first = 0, last = W - 1;
+      while (row[first * sx] == T(0)) ++first;
+      while (row[last * sx] == T(0)) --last;
+      x0 = std::min(x0, first);
+      x1 = std::max(x1, last);
+      y0 = std::min(y0, y);
+      y1 = y;
+    }
     auto& fi = f.inst[static_cast<std::size_t>(i)];
     fi.x0 = x0;
     fi.x1 = x1;
@@ -223,8 +237,9 @@ T masked_sample(const BilinearStencil<T>& s, const T* mask, const T* image,
 }
 
 /// One sample of a target pixel: p_s = (u, v), Z, the stencil `s` into the sampled map (source_image
-/// for the background, warped_masks for an instance), its mask (M^0, or the rounded M^{fw->iw,k} of
-/// eq. 13) and, where the mask is nonzero, dd(a, b) of eq. 16 with a read by the depth stencil sd.
+/// for the background, warped_masks for an instance; the background's only where M^0 != 0), its
+/// mask (M^0, or the rounded M^{fw->iw,k} of eq. 13) and, where the mask is nonzero, dd(a, b) of
+/// eq. 16 with a read by the depth stencil sd.
 template <class T>
 struct Sample {
   T u, v, z;
@@ -247,13 +262,72 @@ INSTA_DM_ALWAYS_INLINE void sample_inconsistency(Sample<T>& s, const TensorView<
 /// Pixels per chunk of the row passes of the reconstruction (stack buffers).
 constexpr Index kRowChunk = 256;
 
+/// near[j] = 1 for a superset of the pixels x0 + j (j < n) of row y whose p_s falls inside
+/// (lx, hx) x (ly, hy), else 0: the test u > lx of p_s = (P_x, P_y) / Z written as P_x > lx Z (Z > 0,
+/// P = d b + delta as in detail::reproject_row), without its divisions, with two pixels more on
+/// each side for their rounding. Branch-free, so that the loop vectorises.
+template <class T>
+void instance_candidates(const ReprojectionFrame<T>& f, Index x0, Index n, T y, const T* depth, Index depth_stride,
+                         T min_depth, T lx, T hx, T ly, T hy, T* near) {
+  const T s00 = f.S(0, 0), s01y = f.S(0, 1) * y, s02 = f.S(0, 2), by = f.S(1, 1) * y + f.S(1, 2);
+  const T e0y = f.E(0, 1) * y, e1y = f.E(1, 1) * y, e2y = f.E(2, 1) * y;
+  const T e00 = f.E(0, 0), e10 = f.E(1, 0), e20 = f.E(2, 0), e02 = f.E(0, 2), e12 = f.E(1, 2), e22 = f.E(2, 2);
+  const T c0 = f.c(0), c1 = f.c(1), c2 = f.c(2);
+  lx -= T(2);
+  hx += T(2);
+  ly -= T(2);
+  hy += T(2);
+  const auto pixel = [=](Index j, T d) {
+    const T x = T(static_cast<std::int32_t>(x0 + j));
+    const T bx = s00 * x + s01y + s02;
+    const T ex = e00 * x + e0y + e02, ey = e10 * x + e1y + e12, ez = e20 * x + e2y + e22;
+    const T px = d * bx + (d * ex + c0), py = d * by + (d * ey + c1), pz = d + (d * ez + c2);
+    const T zz = select(pz < min_depth, min_depth, pz);
+    const bool in = (px > lx * zz) & (px < hx * zz) & (py > ly * zz) & (py < hy * zz);
+    near[j] = select(in, T(1), T(0));
+  };
+  if (depth_stride == 1) {
+    INSTA_DM_OMP(simd)
+    for (Index j = 0; j < n; ++j) pixel(j, depth[j]);
+  } else {
+    for (Index j = 0; j < n; ++j) pixel(j, depth[j * depth_stride]);
+  }
+}
+
+/// False only where no pixel of the columns xa .. xb of row y with a depth in [d_lo, d_hi] can land
+/// within 3 pixels of the box (lx, hx) x (ly, hy), so that instance_candidates can skip the chunk:
+/// P = d q(x) + c is bilinear in (d, x), so each side's distance l . P (P_x - lx P_z, ...) takes its
+/// extremes at the four corners, evaluated in double; with P_z >= min_depth at every corner, no
+/// pixel of the chunk is clamped and Z > 0.
+template <class T>
+bool chunk_may_reach(const ReprojectionFrame<T>& f, Index xa, Index xb, T y, T d_lo, T d_hi, T min_depth, T lx, T hx,
+                     T ly, T hy) {
+  using std::isfinite;
+  if (!(d_lo <= d_hi && isfinite(d_lo) && isfinite(d_hi))) return true;
+  const Matrix3<double> A = (f.S + f.E).template cast<double>();  // q = A p
+  const Vector3<double> c = f.c.template cast<double>();
+  const double m = 3.0, l[4] = {double(lx) - m, double(hx) + m, double(ly) - m, double(hy) + m};
+  double reach[4] = {-1.0, -1.0, -1.0, -1.0};  // the most of P_x - l0 P_z, l1 P_z - P_x, ...
+  for (const Index x : {xa, xb})
+    for (const T d : {d_lo, d_hi}) {
+      const Vector3<double> P = double(d) * (A * Vector3<double>(double(x), double(y), 1.0)) + c;
+      if (!(P(2) >= double(min_depth))) return true;
+      reach[0] = std::max(reach[0], P(0) - l[0] * P(2));
+      reach[1] = std::max(reach[1], l[1] * P(2) - P(0));
+      reach[2] = std::max(reach[2], P(1) - l[2] * P(2));
+      reach[3] = std::max(reach[3], l[3] * P(2) - P(1));
+    }
+  return reach[0] > 0.0 && reach[1] > 0.0 && reach[2] > 0.0 && reach[3] > 0.0;
+}
+
 /// The samples of the pixels x0 .. x0 + n - 1 of row y of image b (n <= kRowChunk): coordinates a
-/// row at a time (detail::reproject_row, vectorised), then the gathers. First the background sample
-/// of every pixel, then each instance's (k ascending), so that the sums of eq. 12, 14 and 17 add in
-/// the order background, k = 0, 1, ... at every pixel. An instance is sampled only where p_s falls
-/// inside its mask's bounding box plus one pixel (elsewhere every tap reads 0). Fills valid (M^,
-/// eq. 14) and incons (Ddiff, eq. 17); on_background(j, sample) and on_instance(j, k, sample) see
-/// each sample.
+/// row at a time (vectorised), then the gathers. First the background sample of every pixel
+/// (detail::reproject_row), then each instance's (k ascending), so that the sums of eq. 12, 14 and
+/// 17 add in the order background, k = 0, 1, ... at every pixel. An instance is sampled only where
+/// p_s falls inside its mask's bounding box plus one pixel (elsewhere every tap reads 0): the
+/// candidates by instance_candidates, then the exact test on reproject_pixel (bit-identical to
+/// reproject_row). Fills valid (M^, eq. 14) and incons (Ddiff, eq. 17); on_background(j, sample)
+/// and on_instance(j, k, sample) see each sample.
 template <class T, class OnBackground, class OnInstance>
 INSTA_DM_ALWAYS_INLINE void evaluate_chunk(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f,
                                            const Options& opt, Index b, Index y, Index x0, Index n, Index N, Index H,
@@ -263,40 +337,50 @@ INSTA_DM_ALWAYS_INLINE void evaluate_chunk(const InstanceReconstructionInputs<T>
   const T* depth = &in.target_depth(b, 0, y, x0);
   const Index ds = in.target_depth.stride(3);
   T us[kRowChunk], vs[kRowChunk], zs[kRowChunk], cl[kRowChunk];
-  const auto sample_at = [&](Index j) {
+  // background: I^iw,0 (eq. 10), its part of M^ (eq. 14) and of Ddiff (eq. 17)
+  reproject_row(f.ego[static_cast<std::size_t>(b)], x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
+  const bool mask_only = opt.background_validity == BackgroundValidity::mask;
+  for (Index j = 0; j < n; ++j) {
     Sample<T> s;
     s.u = us[j];
     s.v = vs[j];
     s.z = zs[j];
     s.clamped = cl[j] != T(0);
-    return s;
-  };
-  // background: I^iw,0 (eq. 10), its part of M^ (eq. 14) and of Ddiff (eq. 17)
-  reproject_row(f.ego[static_cast<std::size_t>(b)], x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
-  const bool mask_only = opt.background_validity == BackgroundValidity::mask;
-  for (Index j = 0; j < n; ++j) {
-    Sample<T> s = sample_at(j);
-    s.s = bilinear_stencil(s.u, s.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
     s.mask = in.background(b, 0, y, x0 + j);
     const bool in_view = s.u >= T(0) && s.u <= T(W - 1) && s.v >= T(0) && s.v <= T(H - 1);
     valid[j] = mask_only || in_view ? s.mask : T(0);
     incons[j] = T(0);
-    if (s.mask != T(0)) {
+    if (s.mask != T(0)) {  // (the stencil is not used where M^0 = 0)
+      s.s = bilinear_stencil(s.u, s.v, H, W, in.source_image.stride(2), in.source_image.stride(3), opt.padding);
       sample_inconsistency(s, in.source_depth, in.source_image, b, H, W, opt.padding);
       incons[j] += s.mask * s.dd;
     }
     on_background(j, s);
   }
   // instances: I^{fw->iw,k} (eq. 11), M^k (eq. 13), their parts of eq. 14 and 17
+  T d_lo = std::numeric_limits<T>::infinity(), d_hi = -d_lo;  // the chunk's depth range (NaN left out)
+  if (N > 0)
+    for (Index j = 0; j < n; ++j) {
+      const T d = depth[j * ds];
+      d_lo = d < d_lo ? d : d_lo;
+      d_hi = d > d_hi ? d : d_hi;
+    }
   for (Index k = 0; k < N; ++k) {
     const auto& fi = f.inst[static_cast<std::size_t>(b * N + k)];
     if (fi.x0 > fi.x1) continue;
-    reproject_row(fi.proj, x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
     const T lx = T(fi.x0 - 1), hx = T(fi.x1 + 1), ly = T(fi.y0 - 1), hy = T(fi.y1 + 1);
+    if (!chunk_may_reach(fi.proj, x0, x0 + n - 1, T(y), d_lo, d_hi, min_depth, lx, hx, ly, hy)) continue;
+    instance_candidates(fi.proj, x0, n, T(y), depth, ds, min_depth, lx, hx, ly, hy, cl);
     const T* mask = &in.warped_masks(b, k, 0, 0);
     for (Index j = 0; j < n; ++j) {
-      if (!(us[j] > lx && us[j] < hx && vs[j] > ly && vs[j] < hy)) continue;
-      Sample<T> s = sample_at(j);
+      if (cl[j] == T(0)) continue;
+      const auto r = reproject_pixel(fi.proj, T(x0 + j), T(y), depth[j * ds], min_depth);
+      if (!(r.u > lx && r.u < hx && r.v > ly && r.v < hy)) continue;
+      Sample<T> s;
+      s.u = r.u;
+      s.v = r.v;
+      s.z = r.z;
+      s.clamped = r.clamped;
       s.s = bilinear_stencil(s.u, s.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
       s.mask = round_sampled_mask(s.s.sample(mask), opt.mask_rounding);
       valid[j] += s.mask;
@@ -634,6 +718,8 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
 }
 
 }  // namespace insta_dm
+
+INSTA_DM_SIMD_WARNINGS_ON
 
 // InstanceWiseSynthesis, the whole synthesis of a sample, has its own header; included here so that
 // this header keeps providing it.
