@@ -2,6 +2,7 @@
 // helpers of insta_dm/masks.hpp: known answers, finite differences, determinism, errors.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -358,6 +359,125 @@ TEST_CASE("instance_reconstruction is bitwise deterministic for 1 and 2 threads"
   }
   set_num_threads(before);
   for (std::size_t k = 0; k < res[0].size(); ++k) CHECK(res[0][k] == res[1][k]);
+}
+
+namespace {
+
+/// One wide image (several row chunks of the kernels, of which some an instance cannot reach):
+/// driving-like motions, three instances in different chunks.
+struct WideProblem {
+  static constexpr Index B = 1, C = 3, H = 24, W = 600, N = 3;
+  Tensor<double, 4> src_image{{B, C, H, W}}, src_depth{{B, 1, H, W}}, tgt_depth{{B, 1, H, W}},
+      background{{B, 1, H, W}, 1.0}, warped_image{{B, C, H, W}}, warped_depth{{B, 1, H, W}}, warped_masks{{B, N, H, W}};
+  Tensor<double, 2> ego{{B, 6}};
+  Tensor<double, 3> obj{{B, N, 6}}, K{{B, 3, 3}};
+  WideProblem() {
+    Rng rng(71);
+    for (auto& v : src_image.storage()) v = rng.uniform(0, 1);
+    for (auto& v : warped_image.storage()) v = rng.uniform(0, 1);
+    for (auto* d : {&src_depth, &tgt_depth, &warped_depth})
+      for (Index y = 0; y < H; ++y)
+        for (Index x = 0; x < W; ++x) (*d)(0, 0, y, x) = 4.0 + 16.0 * (0.5 + 0.5 * std::sin(0.02 * x)) + rng.uniform(0, 0.5);
+    const Matrix3<double> Kb = intrinsics_matrix(300.0, 300.0, 300.0, 12.0);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) K(0, i, j) = Kb(i, j);
+    const double e[6] = {0.02, -0.01, -0.3, 0.004, -0.01, 0.002};
+    for (int j = 0; j < 6; ++j) ego(0, j) = e[j];
+    const Index box[N][4] = {{20, 60, 8, 16}, {300, 340, 10, 20}, {520, 590, 4, 12}};  // x0, x1, y0, y1
+    for (Index k = 0; k < N; ++k) {
+      for (int j = 0; j < 3; ++j) obj(0, k, j) = e[j] + rng.uniform(-0.2, 0.2);
+      for (int j = 3; j < 6; ++j) obj(0, k, j) = e[j] + rng.uniform(-0.005, 0.005);
+      for (Index y = box[k][2]; y < box[k][3]; ++y)
+        for (Index x = box[k][0]; x < box[k][1]; ++x) {
+          warped_masks(0, k, y, x) = 1;
+          background(0, 0, y, x) = 0;
+        }
+    }
+  }
+  InstanceReconstructionInputs<double> inputs() const {
+    return {src_image.cview(),    src_depth.cview(),    tgt_depth.cview(),    background.cview(), ego.cview(),
+            warped_image.cview(), warped_depth.cview(), warped_masks.cview(), obj.cview(),        K.cview()};
+  }
+};
+
+}  // namespace
+
+TEST_CASE("wide rows: each instance term is the inverse warp of its masked frame (eq. 11-13)", "[instance_synthesis]") {
+  WideProblem p;
+  constexpr Index B = WideProblem::B, C = WideProblem::C, H = WideProblem::H, W = WideProblem::W, N = WideProblem::N;
+  Tensor<double, 4> rec({B, C, H, W}), valid({B, 1, H, W}), incons({B, 1, H, W}), weight({B, 1, H, W}),
+      prop({B, N, H, W});
+  instance_reconstruction(p.inputs(), {rec.view(), valid.view(), incons.view(), weight.view(), prop.view()});
+  // eq. 10: M^0 (.) F_iw(I_s, D_t, P^0); eq. 11: F_iw(M^{fw,k} (.) I^fw, D_t, P^k); eq. 13: round(F_iw(M^{fw,k}))
+  Tensor<double, 4> expected({B, C, H, W}), warped({B, C, H, W});
+  inverse_warp<double>({p.src_image.cview(), p.tgt_depth.cview(), p.ego.cview(), p.K.cview(), {}}, {warped.view(), {}, {}, {}});
+  for (Index c = 0; c < C; ++c)
+    for (Index y = 0; y < H; ++y)
+      for (Index x = 0; x < W; ++x) expected(0, c, y, x) = p.background(0, 0, y, x) * warped(0, c, y, x);
+  Index inside = 0;
+  for (Index k = 0; k < N; ++k) {
+    Tensor<double, 4> masked({B, C, H, W}), mask({B, 1, H, W}), wm({B, 1, H, W});
+    for (Index y = 0; y < H; ++y)
+      for (Index x = 0; x < W; ++x) {
+        mask(0, 0, y, x) = p.warped_masks(0, k, y, x);
+        for (Index c = 0; c < C; ++c) masked(0, c, y, x) = mask(0, 0, y, x) * p.warped_image(0, c, y, x);
+      }
+    Tensor<double, 2> pose({B, 6});
+    for (int j = 0; j < 6; ++j) pose(0, j) = p.obj(0, k, j);
+    inverse_warp<double>({masked.cview(), p.tgt_depth.cview(), pose.cview(), p.K.cview(), mask.cview()},
+                         {warped.view(), {}, {}, wm.view()});
+    for (Index y = 0; y < H; ++y)
+      for (Index x = 0; x < W; ++x) {
+        const double m = round_sampled_mask(wm(0, 0, y, x), MaskRounding::ceil);
+        CHECK(prop(0, k, y, x) == m);
+        inside += m != 0.0;
+        for (Index c = 0; c < C; ++c) expected(0, c, y, x) += warped(0, c, y, x);
+      }
+  }
+  CHECK(inside > 3 * 300);  // the instances are seen
+  for (Index i = 0; i < rec.numel(); ++i) CHECK(rec.data()[i] == Approx(expected.data()[i]).margin(1e-12));
+}
+
+TEST_CASE("instance_reconstruction_backward, one wide image: 1 and 2 threads bitwise equal, workspace reused",
+          "[instance_synthesis][parallel]") {
+  // One image: the backward runs in parallel over rows; a workspace that served a larger batch
+  // first gives the same results as a fresh one.
+  WideProblem p;
+  constexpr Index B = WideProblem::B, C = WideProblem::C, H = WideProblem::H, W = WideProblem::W, N = WideProblem::N;
+  Rng rng(72);
+  Tensor<double, 4> g_rec({B, C, H, W}), g_incons({B, 1, H, W}), g_weight({B, 1, H, W});
+  for (auto* t : {&g_rec, &g_incons, &g_weight})
+    for (auto& v : t->storage()) v = rng.uniform(-1, 1);
+  const int before = max_threads();
+  const auto run = [&](int threads, InstanceReconstructionWorkspace& ws) {
+    set_num_threads(threads);
+    Tensor<double, 4> g_si({B, C, H, W}, 9.0), g_sd({B, 1, H, W}, 9.0), g_td({B, 1, H, W}, 9.0),
+        g_wi({B, C, H, W}, 9.0), g_wd({B, 1, H, W}, 9.0);
+    Tensor<double, 2> g_ego({B, 6}, 9.0);
+    Tensor<double, 3> g_obj({B, N, 6}, 9.0);
+    instance_reconstruction_backward<double>(
+        p.inputs(), {g_rec.cview(), g_incons.cview(), g_weight.cview()},
+        {g_si.view(), g_sd.view(), g_td.view(), g_ego.view(), g_wi.view(), g_wd.view(), g_obj.view()}, ws);
+    return std::vector<std::vector<double>>{g_si.storage(), g_sd.storage(), g_td.storage(), g_wi.storage(),
+                                            g_wd.storage(), g_ego.storage(), g_obj.storage()};
+  };
+  InstanceReconstructionWorkspace fresh1, fresh2, used;
+  {  // a larger batch first (B = 2, N = 2) in `used`
+    SynthProblem big(73);
+    Tensor<double, 4> g({2, 3, 10, 14}, 0.3), g_td({2, 1, 10, 14});
+    Tensor<double, 2> g_ego({2, 6});
+    instance_reconstruction_backward<double>(big.inputs(), {g.cview(), {}, {}},
+                                             {{}, {}, g_td.view(), g_ego.view(), {}, {}, {}}, used);
+  }
+  const auto one = run(1, fresh1), two = run(2, fresh2), reused = run(2, used);
+  set_num_threads(before);
+  REQUIRE(one.size() == two.size());
+  for (std::size_t k = 0; k < one.size(); ++k) {
+    INFO("gradient " << k);
+    CHECK(one[k] == two[k]);
+    CHECK(one[k] == reused[k]);
+  }
+  CHECK(std::any_of(one[4].begin(), one[4].end(), [](double v) { return v != 0.0; }));  // D^fw gets gradient
 }
 
 TEST_CASE("instance_reconstruction rejects bad input", "[instance_synthesis][errors]") {
