@@ -262,40 +262,8 @@ INSTA_DM_ALWAYS_INLINE void sample_inconsistency(Sample<T>& s, const TensorView<
 /// Pixels per chunk of the row passes of the reconstruction (stack buffers).
 constexpr Index kRowChunk = 256;
 
-/// near[j] = 1 for a superset of the pixels x0 + j (j < n) of row y whose p_s falls inside
-/// (lx, hx) x (ly, hy), else 0: the test u > lx of p_s = (P_x, P_y) / Z written as P_x > lx Z (Z > 0,
-/// P = d b + delta as in detail::reproject_row), without its divisions, with two pixels more on
-/// each side for their rounding. Branch-free, so that the loop vectorises.
-template <class T>
-void instance_candidates(const ReprojectionFrame<T>& f, Index x0, Index n, T y, const T* depth, Index depth_stride,
-                         T min_depth, T lx, T hx, T ly, T hy, T* near) {
-  const T s00 = f.S(0, 0), s01y = f.S(0, 1) * y, s02 = f.S(0, 2), by = f.S(1, 1) * y + f.S(1, 2);
-  const T e0y = f.E(0, 1) * y, e1y = f.E(1, 1) * y, e2y = f.E(2, 1) * y;
-  const T e00 = f.E(0, 0), e10 = f.E(1, 0), e20 = f.E(2, 0), e02 = f.E(0, 2), e12 = f.E(1, 2), e22 = f.E(2, 2);
-  const T c0 = f.c(0), c1 = f.c(1), c2 = f.c(2);
-  lx -= T(2);
-  hx += T(2);
-  ly -= T(2);
-  hy += T(2);
-  const auto pixel = [=](Index j, T d) {
-    const T x = T(static_cast<std::int32_t>(x0 + j));
-    const T bx = s00 * x + s01y + s02;
-    const T ex = e00 * x + e0y + e02, ey = e10 * x + e1y + e12, ez = e20 * x + e2y + e22;
-    const T px = d * bx + (d * ex + c0), py = d * by + (d * ey + c1), pz = d + (d * ez + c2);
-    const T zz = select(pz < min_depth, min_depth, pz);
-    const bool in = (px > lx * zz) & (px < hx * zz) & (py > ly * zz) & (py < hy * zz);
-    near[j] = select(in, T(1), T(0));
-  };
-  if (depth_stride == 1) {
-    INSTA_DM_OMP(simd)
-    for (Index j = 0; j < n; ++j) pixel(j, depth[j]);
-  } else {
-    for (Index j = 0; j < n; ++j) pixel(j, depth[j * depth_stride]);
-  }
-}
-
 /// False only where no pixel of the columns xa .. xb of row y with a depth in [d_lo, d_hi] can land
-/// within 3 pixels of the box (lx, hx) x (ly, hy), so that instance_candidates can skip the chunk:
+/// within 3 pixels of the box (lx, hx) x (ly, hy), so that evaluate_chunk can skip the chunk:
 /// P = d q(x) + c is bilinear in (d, x), so each side's distance l . P (P_x - lx P_z, ...) takes its
 /// extremes at the four corners, evaluated in double; with P_z >= min_depth at every corner, no
 /// pixel of the chunk is clamped and Z > 0.
@@ -324,10 +292,10 @@ bool chunk_may_reach(const ReprojectionFrame<T>& f, Index xa, Index xb, T y, T d
 /// row at a time (vectorised), then the gathers. First the background sample of every pixel
 /// (detail::reproject_row), then each instance's (k ascending), so that the sums of eq. 12, 14 and
 /// 17 add in the order background, k = 0, 1, ... at every pixel. An instance is sampled only where
-/// p_s falls inside its mask's bounding box plus one pixel (elsewhere every tap reads 0): the
-/// candidates by instance_candidates, then the exact test on reproject_pixel (bit-identical to
-/// reproject_row). Fills valid (M^, eq. 14) and incons (Ddiff, eq. 17); on_background(j, sample)
-/// and on_instance(j, k, sample) see each sample.
+/// p_s falls inside its mask's bounding box plus one pixel (elsewhere every tap reads 0), and its
+/// coordinates are computed only for the chunks that chunk_may_reach keeps. Fills valid (M^,
+/// eq. 14) and incons (Ddiff, eq. 17); on_background(j, sample) and on_instance(j, k, sample) see
+/// each sample.
 template <class T, class OnBackground, class OnInstance>
 INSTA_DM_ALWAYS_INLINE void evaluate_chunk(const InstanceReconstructionInputs<T>& in, const SynthesisFrames<T>& f,
                                            const Options& opt, Index b, Index y, Index x0, Index n, Index N, Index H,
@@ -370,17 +338,15 @@ INSTA_DM_ALWAYS_INLINE void evaluate_chunk(const InstanceReconstructionInputs<T>
     if (fi.x0 > fi.x1) continue;
     const T lx = T(fi.x0 - 1), hx = T(fi.x1 + 1), ly = T(fi.y0 - 1), hy = T(fi.y1 + 1);
     if (!chunk_may_reach(fi.proj, x0, x0 + n - 1, T(y), d_lo, d_hi, min_depth, lx, hx, ly, hy)) continue;
-    instance_candidates(fi.proj, x0, n, T(y), depth, ds, min_depth, lx, hx, ly, hy, cl);
+    reproject_row(fi.proj, x0, n, T(y), depth, ds, min_depth, us, vs, zs, cl);
     const T* mask = &in.warped_masks(b, k, 0, 0);
     for (Index j = 0; j < n; ++j) {
-      if (cl[j] == T(0)) continue;
-      const auto r = reproject_pixel(fi.proj, T(x0 + j), T(y), depth[j * ds], min_depth);
-      if (!(r.u > lx && r.u < hx && r.v > ly && r.v < hy)) continue;
+      if (!(us[j] > lx && us[j] < hx && vs[j] > ly && vs[j] < hy)) continue;
       Sample<T> s;
-      s.u = r.u;
-      s.v = r.v;
-      s.z = r.z;
-      s.clamped = r.clamped;
+      s.u = us[j];
+      s.v = vs[j];
+      s.z = zs[j];
+      s.clamped = cl[j] != T(0);
       s.s = bilinear_stencil(s.u, s.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3), opt.padding);
       s.mask = round_sampled_mask(s.s.sample(mask), opt.mask_rounding);
       valid[j] += s.mask;
@@ -640,49 +606,78 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
     }
   }
 
-  // 2. The scatters into the sampled maps, one (image, map, channel) plane per iteration from the
-  // kept samples, race-free, rows in order whatever the thread count (bitwise deterministic).
+  // 2. The scatters into the sampled maps from the kept samples, race-free, rows in order whatever
+  // the thread count (bitwise deterministic). Per image three tasks: I_s (every channel, one stencil
+  // per pixel), D_s, and I^fw with D^fw.
   const auto same_layout = [](const auto& a, const auto& b) {
     return a.stride(2) == b.stride(2) && a.stride(3) == b.stride(3);
   };
-  const Index planes = 2 * C + 2;  // source_image (C), source_depth, warped_image (C), warped_depth
   INSTA_DM_OMP(parallel for schedule(dynamic, 1))
-  for (Index i = 0; i < B * planes; ++i) {
-    const Index b = i / planes, p = i % planes;
-    const bool source = p <= C, depth = p == C || p == planes - 1;
-    const Index c = depth ? 0 : (source ? p : p - C - 1);
-    const TensorView<T, 4>& dst = source ? (depth ? grad_in.source_depth : grad_in.source_image)
-                                         : (depth ? grad_in.warped_depth : grad_in.warped_image);
-    if (!dst.defined()) continue;
-    for (Index y = 0; y < H; ++y)
-      for (Index x = 0; x < W; ++x) dst(b, c, y, x) = T(0);
-    if (!depth && !g_rec.defined()) continue;
-    T* plane = &dst(b, c, 0, 0);
-    const Index sy = dst.stride(2), sx = dst.stride(3);
-    for (Index y = 0; y < H; ++y) {
-      if (source) {  // background: M^0 g_rec into I_s, dL/dD_s(p_s) into D_s
+  for (Index i = 0; i < 3 * B; ++i) {
+    const Index b = i / 3, task = i % 3;
+    const auto zero = [&](const TensorView<T, 4>& dst) {
+      if (dst.defined())
+        for (Index c = 0; c < dst.size(1); ++c)
+          for (Index y = 0; y < H; ++y)
+            for (Index x = 0; x < W; ++x) dst(b, c, y, x) = T(0);
+    };
+    if (task == 0) {  // M^0 g_rec into I_s (eq. 10)
+      const auto& dst = grad_in.source_image;
+      zero(dst);
+      if (!dst.defined() || !g_rec.defined()) continue;
+      for (Index y = 0; y < H; ++y) {
         const T* bg_row = &bg_buf[static_cast<std::size_t>(3 * (b * H + y) * W)];
         for (Index x = 0; x < W; ++x) {
           const T mask = in.background(b, 0, y, x);
-          const T g = depth ? bg_row[3 * x + 2] : (mask != T(0) ? mask * g_rec(b, c, y, x) : T(0));
-          if (g == T(0)) continue;
-          bilinear_stencil(bg_row[3 * x], bg_row[3 * x + 1], H, W, sy, sx, opt.padding).scatter(plane, g);
-        }
-      } else {  // instances: w_i M_i g_rec into I^fw (the adjoint of masked_sample), dL/dD^fw(p_s) into D^fw
-        for (const auto& r : samples[static_cast<std::size_t>(b * H + y)]) {
-          if (depth) {
-            if (r.ga != T(0)) bilinear_stencil(r.u, r.v, H, W, sy, sx, opt.padding).scatter(plane, r.ga);
-            continue;
+          if (mask == T(0)) continue;
+          const auto st = bilinear_stencil(bg_row[3 * x], bg_row[3 * x + 1], H, W, dst.stride(2), dst.stride(3),
+                                           opt.padding);
+          for (Index c = 0; c < C; ++c) {
+            const T g = mask * g_rec(b, c, y, x);
+            if (g != T(0)) st.scatter(&dst(b, c, 0, 0), g);
           }
-          const T g = g_rec(b, c, y, r.x);
-          if (g == T(0)) continue;
-          const T* mask = &in.warped_masks(b, r.k, 0, 0);
-          const auto s = bilinear_stencil(r.u, r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3),
-                                          opt.padding);
-          const auto sg = same_layout(dst, in.warped_masks) ? s : bilinear_stencil(r.u, r.v, H, W, sy, sx, opt.padding);
-          for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.offset[t]] * g;
         }
       }
+    } else if (task == 1) {  // dL/dD_s(p_s) into D_s (eq. 16)
+      const auto& dst = grad_in.source_depth;
+      zero(dst);
+      if (!dst.defined()) continue;
+      for (Index y = 0; y < H; ++y) {
+        const T* bg_row = &bg_buf[static_cast<std::size_t>(3 * (b * H + y) * W)];
+        for (Index x = 0; x < W; ++x) {
+          const T ga = bg_row[3 * x + 2];
+          if (ga != T(0))
+            bilinear_stencil(bg_row[3 * x], bg_row[3 * x + 1], H, W, dst.stride(2), dst.stride(3), opt.padding)
+                .scatter(&dst(b, 0, 0, 0), ga);
+        }
+      }
+    } else {  // w_i M_i g_rec into I^fw (the adjoint of masked_sample), dL/dD^fw(p_s) into D^fw
+      const auto &gi = grad_in.warped_image, &gd = grad_in.warped_depth;
+      zero(gi);
+      zero(gd);
+      const bool want_image = gi.defined() && g_rec.defined(), want_depth = gd.defined();
+      if (!want_image && !want_depth) continue;
+      for (Index y = 0; y < H; ++y)
+        for (const auto& r : samples[static_cast<std::size_t>(b * H + y)]) {
+          const auto s = bilinear_stencil(r.u, r.v, H, W, in.warped_masks.stride(2), in.warped_masks.stride(3),
+                                          opt.padding);
+          if (want_image) {
+            const auto sg = same_layout(gi, in.warped_masks)
+                                ? s
+                                : bilinear_stencil(r.u, r.v, H, W, gi.stride(2), gi.stride(3), opt.padding);
+            const T* mask = &in.warped_masks(b, r.k, 0, 0);
+            for (Index c = 0; c < C; ++c) {
+              const T g = g_rec(b, c, y, r.x);
+              if (g == T(0)) continue;
+              T* plane = &gi(b, c, 0, 0);
+              for (int t = 0; t < 4; ++t) plane[sg.offset[t]] += sg.weight[t] * mask[s.offset[t]] * g;
+            }
+          }
+          if (want_depth && r.ga != T(0))
+            (same_layout(gd, in.warped_masks) ? s
+                                              : bilinear_stencil(r.u, r.v, H, W, gd.stride(2), gd.stride(3), opt.padding))
+                .scatter(&gd(b, 0, 0, 0), r.ga);
+        }
     }
   }
 
