@@ -22,7 +22,10 @@
 // in neither L_g nor the normalisers (BackgroundValidity::mask keeps them in M^).
 // An instance k of image b contributes only where its warped mask M^{fw,k} can be read: pixels
 // whose p_s falls outside the mask's bounding box (plus one pixel) are skipped, so sampling work
-// is bounded by the instances' extents; reprojection (a few flops per pixel and instance) is not.
+// is bounded by the instances' extents, and so is most reprojection: an instance's coordinates are
+// computed only for the row chunks whose depth range can reach its box (detail::chunk_may_reach).
+// The backward runs over rows in parallel, then scatters per image and map from the kept samples:
+// bitwise the same results for any thread count.
 // Options::object_motion = translation_only (the released code) uses [t^k, r^0] for instance k:
 // its rotation is the ego rotation, which then receives that rotation gradient.
 #pragma once
