@@ -248,7 +248,7 @@ struct Sample {
   T u, v, z;
   bool clamped;
   BilinearStencil<T> s, sd;
-  T mask, dd, dd_da, dd_db;
+  T mask = T(0), dd = T(0), dd_da = T(0), dd_db = T(0);
 };
 
 /// dd(a, b) of one sample (eq. 16): a = `depth` at p_s, read with the sample's stencil when `depth`
