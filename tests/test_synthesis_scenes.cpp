@@ -293,3 +293,93 @@ TEST_CASE("scenes: the objective is minimal at the true depth and object motion"
   CHECK(argmin(ego_scale) > 2);    // ego-only: a larger depth explains the object better
   CHECK(ego_scale[2] > inst_scale[2]);
 }
+
+TEST_CASE("scenes: with an under-estimated object motion, L_g places a car driving with the camera far away",
+          "[scenes][objective]") {
+  // Why adding L_g made object depth worse in our Table 3 runs (docs/experiments.md): the
+  // Obj-PoseNet's motions start near zero and stay at 0.5-0.65 of the truth. For a car driving with
+  // the camera whose own motion is predicted as c times the true one, the instance-wise warp leaves
+  // it a residual (1 - c) x the camera's translation; D^diff (eq. 16) of that residual is
+  // ~|(1 - c) t_z| / (2 D): the further the car is placed, the smaller L_g (eq. 20), whatever its
+  // texture. At c = 1 the warp is blind to the car's depth scale (the case above).
+  const TruePair p(generated(3), 0);
+  Index best = -1, best_px = 0;
+  for (Index k = 0; k < p.N; ++k) {
+    if (p.scene.objects[static_cast<std::size_t>(k)].motion != MotionKind::with_camera) continue;
+    Index n = 0;
+    for (Index y = 0; y < p.H; ++y)
+      for (Index x = 0; x < p.W; ++x) n += p.masks[0](0, k, y, x) != 0.0f && p.masks[1](0, k, y, x) != 0.0f;
+    if (n > best_px) best_px = n, best = k;
+  }
+  REQUIRE(best >= 0);
+  const int id = int(best + 1);
+  // its own motion P^k_{t->fw} per direction (target -> intermediate frame; see TruePair)
+  const Vector6<double> own[2] = {pose_compose<double>(camera_motion(p.scene, 0, 1), object_motion(p.scene, id, 1, 0)),
+                                  pose_compose<double>(camera_motion(p.scene, 1, 0), object_motion(p.scene, id, 0, 1))};
+  Options opt;
+  opt.weights = LossWeights{1.0, 0.5, 0.0, 0.0, 0.0};
+  struct Terms {
+    double photometric, geometric;  // means over the car's valid target pixels, direction 0
+  };
+  const auto terms = [&](double depth_scale, double c) {
+    TruePair q = p;
+    for (int f = 0; f < 2; ++f) {
+      for (Index y = 0; y < p.H; ++y)  // the car alone is placed depth_scale times further
+        for (Index x = 0; x < p.W; ++x)
+          if (p.masks[f](0, best, y, x) != 0.0f) q.depth[f](0, 0, y, x) *= float(depth_scale);
+      for (int j = 0; j < 6; ++j) q.obj[f](0, best, j) = float(c * own[f](j));
+    }
+    Objective<float> f(opt);
+    f.warp(q.frames());
+    f.evaluate({q.obj[0].cview(), q.obj[1].cview()}, 1.6f);
+    const auto& D = f.synthesis().direction(0);
+    Terms t{0, 0};
+    long n = 0;
+    for (Index y = 0; y < p.H; ++y)
+      for (Index x = 0; x < p.W; ++x) {
+        if (p.masks[1](0, best, y, x) == 0.0f || D.valid_mask(0, 0, y, x) == 0.0f) continue;
+        double l1 = 0;
+        for (Index ch = 0; ch < 3; ++ch) l1 += std::abs(double(D.reconstruction(0, ch, y, x)) - double(q.image[1](0, ch, y, x)));
+        t.photometric += D.weight(0, 0, y, x) * l1 / 3.0;
+        t.geometric += D.inconsistency(0, 0, y, x);
+        ++n;
+      }
+    REQUIRE(n > 100);
+    t.photometric /= double(n);
+    t.geometric /= double(n);
+    return t;
+  };
+  const double scales[] = {1.0, 1.5, 2.0, 3.0, 5.0, 8.0};
+  const double cs[] = {0.0, 0.25, 0.5, 0.65, 0.8, 1.0};
+  double G[6][6], P[6][6];
+  std::printf("[test_synthesis_scenes] seed 3, car %ld driving with the camera (%ld px): its own motion x c, its depth x s;\n"
+              "  L_g = mean D^diff / L_r = mean (1 - D^diff) |I - I^| on its pixels (direction 0)\n  c \\ s ", best + 1, best_px);
+  for (double s : scales) std::printf("%16.1f", s);
+  std::printf("\n");
+  for (int i = 0; i < 6; ++i) {
+    std::printf("  %5.2f ", cs[i]);
+    for (int j = 0; j < 6; ++j) {
+      const Terms t = terms(scales[j], cs[i]);
+      G[i][j] = t.geometric;
+      P[i][j] = t.photometric;
+      std::printf("   %6.4f/%6.4f", G[i][j], P[i][j]);
+    }
+    std::printf("\n");
+  }
+  for (int i = 0; i < 4; ++i) {  // c <= 0.65: the further the car, the smaller L_g ...
+    for (int j = 0; j + 1 < 6; ++j) CHECK(G[i][j + 1] < G[i][j]);
+    CHECK(G[i][5] < 0.5 * G[i][0]);
+  }
+  for (int j = 0; j < 6; ++j) CHECK(G[5][j] <= G[4][j]);  // ... and L_g at the true motion lowest at every scale
+  // At c = 0.5, L_r alone places the car nearer than L_r + 0.5 L_g does: L_g pulls it to the far end.
+  const auto argmin_s = [&](double g) {
+    int best_j = 0;
+    for (int j = 1; j < 6; ++j)
+      if (P[2][j] + g * G[2][j] < P[2][best_j] + g * G[2][best_j]) best_j = j;
+    return best_j;
+  };
+  std::printf("  c = 0.5: L_r is least at s = %.1f, L_r + 0.5 L_g at s = %.1f\n", scales[argmin_s(0.0)], scales[argmin_s(0.5)]);
+  CHECK(argmin_s(0.5) > argmin_s(0.0));
+  CHECK(argmin_s(0.5) == 5);
+  CHECK(G[0][0] - G[5][0] > 4.0 * (G[0][5] - G[5][5]));
+}
