@@ -42,8 +42,8 @@ printf '%s\n' "steps=$steps seeds=$seeds variants=$variants eval_every=$eval_eve
 runs=()
 IFS=, read -ra vs <<< "$variants"
 IFS=, read -ra ss <<< "$seeds"
-for v in "${vs[@]}"; do
-  for s in "${ss[@]}"; do
+for s in "${ss[@]}"; do  # seed by seed: a study stopped early has every configuration of its first seeds
+  for v in "${vs[@]}"; do
     [[ -f "$out/$v/seed_$s/eval.json" ]] || runs+=("$v $s")
   done
 done
