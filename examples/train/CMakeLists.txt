@@ -27,3 +27,11 @@ add_executable(insta_dm_train_minimal main.cpp)
 target_link_libraries(insta_dm_train_minimal PRIVATE insta_dm_train_core)
 set_target_properties(insta_dm_train_minimal PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/examples)
 insta_dm_project_warnings(insta_dm_train_minimal)
+
+# What LibTorch settings do for the three networks (bench/torch/bench_networks.cpp, bench/README.md).
+if(INSTA_DM_BUILD_BENCHMARKS)
+  add_executable(bench_networks ${PROJECT_SOURCE_DIR}/bench/torch/bench_networks.cpp)
+  target_link_libraries(bench_networks PRIVATE insta_dm_train_core)
+  set_target_properties(bench_networks PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bench)
+  insta_dm_project_warnings(bench_networks)
+endif()
