@@ -403,9 +403,22 @@ TEST_CASE("resize_image known answers: area means, bilinear samples, identity", 
   CHECK(c4(0, 0, 1) == 0.25);
   CHECK(c4(0, 0, 2) == 0.75);
   CHECK(c4(0, 0, 3) == 1.0);
+  // Nearest: the input pixel holding the mapped centre, floor((i + 1/2) W / W'): 4 -> 3 columns
+  // take 0.667, 2, 3.33 -> columns 0, 2, 3; 2 -> 5 take 0.2, 0.6, 1, 1.4, 1.8 -> 0, 0, 1, 1, 1;
+  // 4 -> 2 rows x 8 -> 3 columns picks rows 1, 3 (of 4) and columns 1, 4, 6.
+  const Tensor<double, 3> n3 = insta_dm::resize_image(a, 2, 3, ResizeFilter::nearest);
+  CHECK((n3(0, 0, 0) == 1 && n3(0, 0, 1) == 3 && n3(0, 0, 2) == 4 && n3(0, 1, 0) == 5 && n3(0, 1, 2) == 8));
+  const Tensor<double, 3> n5 = insta_dm::resize_image(c, 1, 5, ResizeFilter::nearest);
+  CHECK((n5(0, 0, 0) == 0 && n5(0, 0, 1) == 0 && n5(0, 0, 2) == 1 && n5(0, 0, 3) == 1 && n5(0, 0, 4) == 1));
+  Tensor<float, 3> ids({1, 4, 8});
+  for (Index i = 0; i < 32; ++i) ids.data()[i] = float(i);
+  const Tensor<float, 3> n23 = insta_dm::resize_image(ids, 2, 3, ResizeFilter::nearest);
+  const float want[6] = {8 + 1, 8 + 4, 8 + 6, 24 + 1, 24 + 4, 24 + 6};
+  for (Index i = 0; i < 6; ++i) CHECK(n23.data()[i] == want[i]);  // values copied, never mixed
   CHECK_THROWS_AS(insta_dm::resize_image(a, 0, 2), std::invalid_argument);
   CHECK_THROWS_AS(insta_dm::resize_image(Tensor<double, 3>({1, 0, 2}), 1, 1), std::invalid_argument);
   CHECK(std::string(insta_dm::to_string(ResizeFilter::area)) == "area");
+  CHECK(std::string(insta_dm::to_string(ResizeFilter::nearest)) == "nearest");
 }
 
 TEST_CASE("resize_image and scale_intrinsics share the centre-aligned pixel mapping", "[resize]") {

@@ -15,6 +15,7 @@
 
 #include <insta_dm/camera.hpp>
 #include <insta_dm/instance_wise_synthesis.hpp>
+#include <insta_dm/resize.hpp>
 #include <insta_dm/synthetic/dataset.hpp>
 #include <insta_dm/tracking/association.hpp>
 
@@ -25,70 +26,9 @@ namespace fs = std::filesystem;
 // ------------------------------------------------------------------------------------------------
 // Image helpers
 
-namespace {
-
-Tensor<float, 3> halve(const Tensor<float, 3>& in) {
-  const Index C = in.shape()[0], H = in.shape()[1], W = in.shape()[2], h = H / 2, w = W / 2;
-  Tensor<float, 3> out({C, h, w});
-  for (Index c = 0; c < C; ++c)
-    for (Index y = 0; y < h; ++y)
-      for (Index x = 0; x < w; ++x)
-        out(c, y, x) = 0.25f * (in(c, 2 * y, 2 * x) + in(c, 2 * y, 2 * x + 1) + in(c, 2 * y + 1, 2 * x) +
-                                in(c, 2 * y + 1, 2 * x + 1));
-  return out;
-}
-
-void check_size(const char* fn, Index h, Index w) {
-  if (h < 1 || w < 1)
-    throw std::invalid_argument(std::string(fn) + ": target size must be >= 1 x 1, got " + std::to_string(w) + " x " +
-                                std::to_string(h));
-}
-
-}  // namespace
-
-Tensor<float, 3> resize_bilinear(const Tensor<float, 3>& image, Index h, Index w) {
-  check_size("resize_bilinear", h, w);
-  const Tensor<float, 3>* src = &image;
-  Tensor<float, 3> tmp;
-  while (src->shape()[1] >= 2 * h && src->shape()[2] >= 2 * w) {
-    tmp = halve(*src);
-    src = &tmp;
-  }
-  const Index C = src->shape()[0], H = src->shape()[1], W = src->shape()[2];
-  if (H == h && W == w) return *src;
-  Tensor<float, 3> out({C, h, w});
-  const double sy = double(H) / double(h), sx = double(W) / double(w);
-  for (Index y = 0; y < h; ++y) {
-    const double fy = std::clamp((double(y) + 0.5) * sy - 0.5, 0.0, double(H - 1));
-    const Index y0 = std::min<Index>(static_cast<Index>(fy), H - 1), y1 = std::min<Index>(y0 + 1, H - 1);
-    const float wy = static_cast<float>(fy - double(y0));
-    for (Index x = 0; x < w; ++x) {
-      const double fx = std::clamp((double(x) + 0.5) * sx - 0.5, 0.0, double(W - 1));
-      const Index x0 = std::min<Index>(static_cast<Index>(fx), W - 1), x1 = std::min<Index>(x0 + 1, W - 1);
-      const float wx = static_cast<float>(fx - double(x0));
-      for (Index c = 0; c < C; ++c) {
-        const float a = (*src)(c, y0, x0) * (1 - wx) + (*src)(c, y0, x1) * wx;
-        const float b = (*src)(c, y1, x0) * (1 - wx) + (*src)(c, y1, x1) * wx;
-        out(c, y, x) = a * (1 - wy) + b * wy;
-      }
-    }
-  }
-  return out;
-}
-
-Tensor<float, 3> resize_nearest(const Tensor<float, 3>& masks, Index h, Index w) {
-  check_size("resize_nearest", h, w);
-  const Index C = masks.shape()[0], H = masks.shape()[1], W = masks.shape()[2];
-  if (H == h && W == w) return masks;
-  Tensor<float, 3> out({C, h, w});
-  for (Index y = 0; y < h; ++y) {
-    const Index ys = std::min<Index>(static_cast<Index>((double(y) + 0.5) * double(H) / double(h)), H - 1);
-    for (Index x = 0; x < w; ++x) {
-      const Index xs = std::min<Index>(static_cast<Index>((double(x) + 0.5) * double(W) / double(w)), W - 1);
-      for (Index c = 0; c < C; ++c) out(c, y, x) = masks(c, ys, xs);
-    }
-  }
-  return out;
+Tensor<float, 3> resize_picture(const Tensor<float, 3>& image, Index h, Index w) {
+  const bool shrinks = h < image.shape()[1] || w < image.shape()[2];
+  return resize_image(image, h, w, shrinks ? ResizeFilter::area : ResizeFilter::bilinear);
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -340,7 +280,7 @@ std::shared_ptr<const Dataset::Frame> Dataset::frame(std::size_t scene, Index t)
     throw std::invalid_argument(e.what());
   }
   const Index H0 = img.shape()[1], W0 = img.shape()[2];
-  f->image = resize_bilinear(img, config_.height, config_.width);
+  f->image = resize_picture(img, config_.height, config_.width);
   f->K = scale_intrinsics<double>(s.K, double(config_.width) / double(W0), double(config_.height) / double(H0));
   if (instances_ && !s.segmentations.empty()) {
     io::Segmentation seg = io::read_segmentation(s.segmentations[static_cast<std::size_t>(t)]);
@@ -358,7 +298,7 @@ std::shared_ptr<const Dataset::Frame> Dataset::frame(std::size_t scene, Index t)
       const Tensor<float, 2> d = io::read_npy_tensor<float, 2>(s.depths[static_cast<std::size_t>(t)]);
       Tensor<float, 3> d3({1, d.shape()[0], d.shape()[1]});
       std::copy(d.data(), d.data() + d.numel(), d3.data());
-      f->depth = resize_nearest(d3, config_.height, config_.width);
+      f->depth = resize_image(d3, config_.height, config_.width, ResizeFilter::nearest);
     } catch (const std::exception& e) {
       throw std::invalid_argument(e.what());
     }
@@ -518,14 +458,14 @@ Batch Dataset::make_batch(const std::vector<std::int64_t>& samples, Rng* shared,
     };
     for (int f = 0; f < 3; ++f) {
       const Frame& F = *fr[static_cast<std::size_t>(f)];
-      const Tensor<float, 3> img = (W2 == W && H2 == H) ? F.image : resize_bilinear(F.image, H2, W2);
+      const Tensor<float, 3> img = (W2 == W && H2 == H) ? F.image : resize_picture(F.image, H2, W2);
       place(img, b.image[static_cast<std::size_t>(f)], 3, 3);
       if (b.has_depth) {
         if (F.depth.shape()[0] == 0)
           throw std::invalid_argument("scene '" + scenes_[smp.scene].name + "' has no depth/*.npy ground truth");
         auto& dd = b.depth[static_cast<std::size_t>(f)];
         dd.resize(static_cast<std::size_t>(b.B * HW));
-        place((W2 == W && H2 == H) ? F.depth : resize_nearest(F.depth, H2, W2), dd, 1, 1);
+        place((W2 == W && H2 == H) ? F.depth : resize_image(F.depth, H2, W2, ResizeFilter::nearest), dd, 1, 1);
       }
       if (N == 0) continue;
       const Index n = as.size(), H0 = F.masks.shape()[1], W0 = F.masks.shape()[2];
@@ -534,7 +474,7 @@ Batch Dataset::make_batch(const std::vector<std::int64_t>& samples, Rng* shared,
         const int ch = as.channel[static_cast<std::size_t>(f)][static_cast<std::size_t>(k)];
         std::copy(F.masks.data() + ch * H0 * W0, F.masks.data() + (ch + 1) * H0 * W0, chosen.data() + k * H0 * W0);
       }
-      place(resize_nearest(chosen, H2, W2), b.masks[static_cast<std::size_t>(f)], N, N);
+      place(resize_image(chosen, H2, W2, ResizeFilter::nearest), b.masks[static_cast<std::size_t>(f)], N, N);
     }
     if (b.has_motion) {
       ground_truth_motion(scenes_[smp.scene], smp.t, as, N, i, b);
@@ -568,7 +508,7 @@ std::vector<EvalFrame> Dataset::eval_frames() const {
     e.name = sc.name + "/" + io::KittiVisLayout::frame_name(t);
     try {
       const Tensor<float, 3> img = io::read_image(sc.images[static_cast<std::size_t>(t)]);
-      e.image = resize_bilinear(img, config_.height, config_.width);
+      e.image = resize_picture(img, config_.height, config_.width);
       e.depth = io::read_npy_tensor<float, 2>(sc.depths[static_cast<std::size_t>(t)]);
     } catch (const std::exception& ex) {
       throw std::invalid_argument(std::string("evaluation frame ") + e.name + ": " + ex.what());
@@ -607,7 +547,7 @@ std::vector<EvalSequence> Dataset::eval_sequences() const {
     e.camera_to_world = sc.camera_poses;
     for (Index t = 0; t < sc.num_frames(); ++t) {
       try {
-        e.images.push_back(resize_bilinear(io::read_image(sc.images[static_cast<std::size_t>(t)]), config_.height, config_.width));
+        e.images.push_back(resize_picture(io::read_image(sc.images[static_cast<std::size_t>(t)]), config_.height, config_.width));
       } catch (const std::exception& ex) {
         throw std::invalid_argument("evaluation sequence " + sc.name + ", frame " + std::to_string(t) + ": " + ex.what());
       }

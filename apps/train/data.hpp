@@ -59,11 +59,10 @@ class Rng {
 // ------------------------------------------------------------------------------------------------
 // Image helpers (planar float tensors)
 
-/// Bilinear resize of (C, H, W) to (C, h, w) with centre-aligned pixels (x_src = (x + 0.5) W / w - 0.5,
-/// the convention of scale_intrinsics); downscaling by 2 or more first averages 2x2 blocks.
-Tensor<float, 3> resize_bilinear(const Tensor<float, 3>& image, Index h, Index w);
-/// Nearest-neighbour resize of (C, H, W) masks (centre-aligned).
-Tensor<float, 3> resize_nearest(const Tensor<float, 3>& masks, Index h, Index w);
+/// An image (C, H, W) at (C, h, w) by the library's resize_image (insta_dm/resize.hpp, the pixel
+/// mapping of scale_intrinsics): ResizeFilter::area where it shrinks (antialiased), bilinear where it
+/// enlarges (the augmentation's zoom). Masks and depth use ResizeFilter::nearest.
+Tensor<float, 3> resize_picture(const Tensor<float, 3>& image, Index h, Index w);
 
 // ------------------------------------------------------------------------------------------------
 // Instance association

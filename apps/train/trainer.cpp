@@ -1168,7 +1168,7 @@ std::vector<std::string> infer(const InferConfig& config) {
       throw std::invalid_argument(e.what());
     }
     const int64_t H0 = img.shape()[1], W0 = img.shape()[2];
-    const insta_dm::Tensor<float, 3> small = resize_bilinear(img, lm.height, lm.width);
+    const insta_dm::Tensor<float, 3> small = resize_picture(img, lm.height, lm.width);
     const torch::Tensor x = torch::from_blob(const_cast<float*>(small.data()), {1, 3, lm.height, lm.width}).clone();
     const torch::Tensor disp = torch::nn::functional::interpolate(
         lm.model->depth->disparity(x),

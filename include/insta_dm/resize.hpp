@@ -17,6 +17,9 @@
 //   bilinear  the input interpolated at the mapped centre u = (u' + 1/2) W/W' - 1/2, clamped to
 //             [0, W - 1] (torch's interpolate(..., align_corners=False) without antialiasing): a ramp
 //             comes out exactly as the ramp at the mapped centres, but shrinking aliases.
+//   nearest   the input pixel that contains the mapped centre, floor((u' + 1/2) W/W'), capped at
+//             W - 1 (torch's interpolate(..., mode='nearest')): for masks, ids and sparse depth,
+//             whose values must not be mixed.
 #pragma once
 
 #include <algorithm>
@@ -29,9 +32,11 @@
 
 namespace insta_dm {
 
-enum class ResizeFilter { area, bilinear };
+enum class ResizeFilter { area, bilinear, nearest };
 
-inline const char* to_string(ResizeFilter f) { return f == ResizeFilter::area ? "area" : "bilinear"; }
+inline const char* to_string(ResizeFilter f) {
+  return f == ResizeFilter::area ? "area" : f == ResizeFilter::bilinear ? "bilinear" : "nearest";
+}
 
 namespace detail {
 
@@ -58,6 +63,10 @@ inline std::vector<ResizeTap> resize_taps(Index in, Index out, ResizeFilter filt
         sum += t.w.back();
       }
       for (double& x : t.w) x /= sum;
+    } else if (filter == ResizeFilter::nearest) {
+      const double u = (static_cast<double>(i) + 0.5) * static_cast<double>(in) / static_cast<double>(out);
+      t.first = std::min<Index>(static_cast<Index>(u), in - 1);
+      t.w.push_back(1.0);
     } else {
       const double u = std::clamp((static_cast<double>(i) + 0.5) * scale - 0.5, 0.0, static_cast<double>(in - 1));
       const Index j0 = std::min<Index>(static_cast<Index>(std::floor(u)), in - 1);

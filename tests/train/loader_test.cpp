@@ -14,6 +14,7 @@
 #include <insta_dm/io/flo.hpp>
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/io/npy.hpp>
+#include <insta_dm/resize.hpp>
 
 #include "data.hpp"
 
@@ -424,18 +425,17 @@ TEST_CASE("loader: flow consistency marks occluded and out-of-view pixels", "[lo
   CHECK(m(1, 4) == 1.0f);
 }
 
-TEST_CASE("loader: resizing is centre-aligned", "[loader]") {
+TEST_CASE("loader: images are resized by the library, area to shrink and bilinear to enlarge", "[loader]") {
   Tensor<float, 3> img({1, 2, 4});
   for (Index x = 0; x < 4; ++x) img(0, 0, x) = img(0, 1, x) = float(x);
-  const auto up = resize_bilinear(img, 4, 8);
-  // x_src = (x + 0.5) / 2 - 0.5: x = 3 -> 1.25
+  const auto up = resize_picture(img, 4, 8);
+  // bilinear, x_src = (x + 0.5) / 2 - 0.5: x = 3 -> 1.25
   CHECK(up(0, 1, 3) == Approx(1.25));
   CHECK(up(0, 0, 0) == Approx(0.0));  // clamped at the border
-  const auto down = resize_bilinear(up, 2, 4);
-  CHECK(down(0, 0, 1) == Approx(1.0).margin(0.2));
-  const auto nn = resize_nearest(img, 2, 8);
-  CHECK(nn(0, 0, 2) == 1.0f);
-  CHECK(nn(0, 0, 7) == 3.0f);
+  const auto down = resize_picture(up, 2, 4);
+  CHECK(down(0, 0, 1) == Approx((0.75 + 1.25) / 2));  // area: the mean of columns 2 and 3
+  const auto same = insta_dm::resize_image(up, 2, 4, insta_dm::ResizeFilter::area);
+  for (Index i = 0; i < 8; ++i) CHECK(down.data()[i] == same.data()[i]);
 }
 
 TEST_CASE("loader: clear errors for bad folders and options", "[loader]") {
