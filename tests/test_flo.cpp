@@ -2,6 +2,8 @@
 // rejection of malformed files with the file named.
 #include <catch2/catch.hpp>
 
+#include "temp_dir.hpp"
+
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -10,7 +12,6 @@
 #include <limits>
 #include <string>
 
-#include <unistd.h>  // getpid: one temp folder per process
 
 #include <insta_dm/io/flo.hpp>
 
@@ -22,18 +23,8 @@ namespace fs = std::filesystem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const std::string& tag) {
-    path = fs::temp_directory_path() / ("insta_dm_test_flo_" + tag + "_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+struct TempDir : insta_dm::test::TempDir {
+  explicit TempDir(const std::string& tag) : insta_dm::test::TempDir("flo", tag) {}
 };
 
 std::string read_bytes(const std::string& p) {

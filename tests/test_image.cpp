@@ -4,6 +4,8 @@
 // naming the file.
 #include <catch2/catch.hpp>
 
+#include "temp_dir.hpp"
+
 #include <chrono>
 #include <cstdint>
 #include <filesystem>
@@ -11,7 +13,6 @@
 #include <string>
 #include <vector>
 
-#include <unistd.h>  // getpid
 #include <zlib.h>    // compress, crc32: hand-built PNG files (libpng's own dependency)
 
 #include <insta_dm/io/image.hpp>
@@ -26,18 +27,8 @@ using Bytes = std::vector<unsigned char>;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    path = fs::temp_directory_path() / ("insta_dm_test_image_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+struct TempDir : insta_dm::test::TempDir {
+  TempDir() : insta_dm::test::TempDir("image") {}
 };
 
 void write_bytes(const std::string& p, const Bytes& b) {

@@ -4,6 +4,8 @@
 // with scale_intrinsics), and the synthetic scenes exported as a KITTI raw drive.
 #include <catch2/catch.hpp>
 
+#include "temp_dir.hpp"
+
 #include <cmath>
 #include <cstdint>
 #include <filesystem>
@@ -12,7 +14,6 @@
 #include <string>
 #include <vector>
 
-#include <unistd.h>  // getpid: one temp folder per process
 
 #include <insta_dm/camera.hpp>
 #include <insta_dm/io/cityscapes.hpp>
@@ -30,18 +31,8 @@ using Catch::Matchers::Contains;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const std::string& tag) {
-    path = fs::temp_directory_path() / ("insta_dm_test_kitti_raw_" + tag + "_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+struct TempDir : insta_dm::test::TempDir {
+  explicit TempDir(const std::string& tag) : insta_dm::test::TempDir("kitti_raw", tag) {}
 };
 
 void write_text(const std::string& p, const std::string& text) {

@@ -3,6 +3,8 @@
 // and its flows agree with the depth, masks and poses read back from the files.
 #include <catch2/catch.hpp>
 
+#include "temp_dir.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -12,7 +14,6 @@
 #include <string>
 #include <vector>
 
-#include <unistd.h>  // getpid: one temp folder per process
 
 #include <insta_dm/io/kitti_vis.hpp>
 #include <insta_dm/se3.hpp>
@@ -27,18 +28,8 @@ namespace fs = std::filesystem;
 
 namespace {
 
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const std::string& tag) {
-    path = fs::temp_directory_path() / ("insta_dm_test_kitti_vis_" + tag + "_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+struct TempDir : insta_dm::test::TempDir {
+  explicit TempDir(const std::string& tag) : insta_dm::test::TempDir("kitti_vis", tag) {}
 };
 
 void write_text(const std::string& p, const std::string& text) {

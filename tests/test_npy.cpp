@@ -3,6 +3,8 @@
 // malformed files with messages that name the file.
 #include <catch2/catch.hpp>
 
+#include "temp_dir.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -14,7 +16,6 @@
 #include <string>
 #include <vector>
 
-#include <unistd.h>  // getpid: one temp folder per process
 
 #include <insta_dm/io/npy.hpp>
 
@@ -27,18 +28,8 @@ namespace fs = std::filesystem;
 namespace {
 
 /// A fresh folder under the system temp dir, removed at the end of the test.
-struct TempDir {
-  fs::path path;
-  explicit TempDir(const std::string& tag) {
-    path = fs::temp_directory_path() / ("insta_dm_test_npy_" + tag + "_" + std::to_string(::getpid()));
-    fs::remove_all(path);
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string file(const std::string& name) const { return (path / name).string(); }
+struct TempDir : insta_dm::test::TempDir {
+  explicit TempDir(const std::string& tag) : insta_dm::test::TempDir("npy", tag) {}
 };
 
 std::string read_bytes(const std::string& p) {
