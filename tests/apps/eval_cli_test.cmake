@@ -9,33 +9,7 @@ set(D ${CMAKE_CURRENT_LIST_DIR}/eval_data)
 file(REMOVE_RECURSE ${WORK})
 file(MAKE_DIRECTORY ${WORK})
 
-function(run expect_rc)
-  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
-  if(NOT rc EQUAL expect_rc)
-    message(FATAL_ERROR "expected exit status ${expect_rc}, got ${rc} from:\n  ${ARGN}\nstdout:\n${out}\nstderr:\n${err}")
-  endif()
-  set(last_out "${out}" PARENT_SCOPE)
-  set(last_err "${err}" PARENT_SCOPE)
-endfunction()
-
-function(expect_out pattern what)
-  if(NOT last_out MATCHES "${pattern}")
-    message(FATAL_ERROR "stdout lacks ${what} ('${pattern}'):\n${last_out}")
-  endif()
-endfunction()
-
-function(expect_err pattern what)
-  if(NOT last_err MATCHES "${pattern}")
-    message(FATAL_ERROR "no clear message for ${what} ('${pattern}'):\n${last_err}")
-  endif()
-endfunction()
-
-function(expect_in_file path pattern what)
-  file(READ ${path} text)
-  if(NOT text MATCHES "${pattern}")
-    message(FATAL_ERROR "${path} lacks ${what} ('${pattern}'):\n${text}")
-  endif()
-endfunction()
+include(${CMAKE_CURRENT_LIST_DIR}/../cli_helpers.cmake)
 
 # ---- depth. gt/a: 1..24 m, pred/a = gt / 2 (median scale 2: no error); gt/b: 10 m, pred/b the
 # same but 20 m at (2, 3): AbsRel 1 / 24. Without a crop the mean over the images is 1 / 48.

@@ -9,27 +9,7 @@ file(MAKE_DIRECTORY ${WORK})
 set(data_opts --synthetic-scenes 2 --synthetic-frames 6 --synthetic-objects 3 --cache ${WORK}/cache --threads 2)
 set(common --size 64x32 ${data_opts})
 
-function(run expect_rc)
-  execute_process(COMMAND ${ARGN} RESULT_VARIABLE rc OUTPUT_VARIABLE out ERROR_VARIABLE err)
-  if(NOT rc EQUAL expect_rc)
-    message(FATAL_ERROR "expected exit status ${expect_rc}, got ${rc} from:\n  ${ARGN}\nstdout:\n${out}\nstderr:\n${err}")
-  endif()
-  set(last_out "${out}" PARENT_SCOPE)
-  set(last_err "${err}" PARENT_SCOPE)
-endfunction()
-
-# The last command's stderr must match `pattern`; `what` names the bad input in the failure.
-function(expect_message pattern what)
-  if(NOT last_err MATCHES "${pattern}")
-    message(FATAL_ERROR "no clear message for ${what}:\n${last_err}")
-  endif()
-endfunction()
-
-function(expect_file path)
-  if(NOT EXISTS ${path})
-    message(FATAL_ERROR "missing ${path}")
-  endif()
-endfunction()
+include(${CMAKE_CURRENT_LIST_DIR}/../cli_helpers.cmake)
 
 run(0 ${TRAIN} generate ${common})
 string(STRIP "${last_out}" dataset)
@@ -82,7 +62,7 @@ expect_file(${WORK}/infer/0000000_depth.npy)
 run(0 ${TRAIN} train ${common} --steps 2 --batch-size 2 --supervised-depth --out ${WORK}/sup)
 expect_file(${WORK}/sup/eval.json)
 run(2 ${TRAIN} train ${common} --steps 2 --supervised-depth --oracle-depth --out ${WORK}/sup2)
-expect_message("--supervised-depth and --oracle-depth" "--supervised-depth with --oracle-depth")
+expect_err("--supervised-depth and --oracle-depth" "--supervised-depth with --oracle-depth")
 
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
@@ -90,11 +70,11 @@ run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support
     --out ${WORK}/pixel)
 expect_file(${WORK}/pixel/log.csv)
 run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
-expect_message("reconstruction-support" "a bad --reconstruction-support")
+expect_err("reconstruction-support" "a bad --reconstruction-support")
 run(2 ${TRAIN} train ${common} --pose-order sideways --out ${WORK}/bad)
-expect_message("pose-order" "a bad --pose-order")
+expect_err("pose-order" "a bad --pose-order")
 run(2 ${TRAIN} train ${common} --eval-every -1 --out ${WORK}/bad)
-expect_message("--eval-every must be >= 0, got -1" "a bad --eval-every")
+expect_err("--eval-every must be >= 0, got -1" "a bad --eval-every")
 
 # The Table 3 ablation, two of the six configurations: a table with the constant-depth floor, JSON.
 run(0 ${TRAIN} ablation ${common} --steps 2 --batch-size 2 --variants baseline,full --no-pictures --out ${WORK}/abl)
@@ -114,9 +94,9 @@ endif()
 
 # Bad input: exit status 2 and a message naming the problem.
 run(2 ${TRAIN} train ${data_opts} --size 10x10 --out ${WORK}/bad)
-expect_message("size" "a bad --size")
+expect_err("size" "a bad --size")
 run(2 ${TRAIN} train --data ${WORK}/does-not-exist --out ${WORK}/bad)
-expect_message("does-not-exist" "a missing --data folder")
+expect_err("does-not-exist" "a missing --data folder")
 run(2 ${TRAIN} train ${common} --variant nonsense --out ${WORK}/bad)
 run(2 ${TRAIN} infer --checkpoint ${WORK}/missing.pt ${dataset}/image/synth_0001/0000000.png)
 message(STATUS "insta_dm_train command line: all checks passed")
