@@ -28,10 +28,16 @@ namespace {
 using namespace insta_dm;
 using namespace insta_dm::train;
 
+/// lambda_h of `--preset recommended`: ten times the paper's 0.001 (the released code's lambda_h /
+/// lambda_r = 0.02 / 2). With the paper's weights the objects that drive with the camera end at
+/// the far end and one seed in four stays worse than a constant depth; with this one every seed
+/// beats it (docs/experiments.md, "the recommended configuration").
+constexpr double kRecommendedHeightWeight = 0.01;
+
 struct Cli {
   TrainConfig train;
   std::string size;
-  std::string preset = "paper";
+  std::string preset = "recommended";
   std::string variant = "full";
   std::string smoothness, photometric, reconstruction_support, background_validity;
   std::vector<double> weights;
@@ -74,8 +80,10 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--out", t.out, "run folder (log.csv, checkpoint.pt, pictures/, eval.json)")->capture_default_str();
   app->add_option("--variant", c.variant, "full, forward, inverse+gc, inverse, baseline+gc, baseline (Table 3)")
       ->capture_default_str();
-  app->add_option("--preset", c.preset, "paper or reference (the released code's choices)")
-      ->check(CLI::IsMember({"paper", "reference"}))
+  app->add_option("--preset", c.preset,
+                  "recommended (the paper's choices with lambda_h = 0.01, what learns the objects here), paper, or "
+                  "reference (the released code's choices)")
+      ->check(CLI::IsMember({"recommended", "paper", "reference"}))
       ->capture_default_str();
   app->add_option("--steps", t.steps, "total optimiser steps")->capture_default_str();
   app->add_option("--batch-size", t.batch_size, "samples (three-frame snippets) per step")->capture_default_str();
@@ -89,7 +97,7 @@ void add_train_options(CLI::App* app, Cli& c) {
       ->capture_default_str();
   app->add_option("--lr-decay-epochs", t.lr_decay_epochs, "halve the lr every N epochs (0: never)")->capture_default_str();
   app->add_option("--epoch-size", t.epoch_size, "steps per epoch (0: one pass over the samples)")->capture_default_str();
-  app->add_option("--weights", c.weights, "loss weights r,g,s,t,h (default: the preset's; paper 1,0.5,0.05,0.1,0.001)")
+  app->add_option("--weights", c.weights, "loss weights r,g,s,t,h (default: the preset's; paper 1,0.5,0.05,0.1,0.001, recommended 1,0.5,0.05,0.1,0.01)")
       ->delimiter(',')
       ->expected(5);
   app->add_option("--upsample", c.upsample, "alpha of the forward warp (default: the preset's)");
@@ -164,6 +172,7 @@ void finish_train_config(Cli& c) {
     t.data.height = h;
   }
   t.options = c.preset == "reference" ? Options::reference() : Options::paper();
+  if (c.preset == "recommended") t.options.weights.height = kRecommendedHeightWeight;
   if (!c.smoothness.empty())
     t.options.smoothness = c.smoothness == "reference" ? SmoothnessForm::reference : SmoothnessForm::paper;
   if (!c.photometric.empty())

@@ -879,10 +879,14 @@ TrainResult train_model(const TrainConfig& config) {
   }
   Progress progress(st.step, config.steps, config.progress && lead);
   if (dc.verbose)
-    std::fprintf(stderr, "== training '%s' %lldx%lld, batch %lld, steps %lld -> %lld (%lld per epoch), %d threads, log %s\n",
+    std::fprintf(stderr,
+                 "== training '%s' %lldx%lld, batch %lld, steps %lld -> %lld (%lld per epoch), %d threads, "
+                 "weights r,g,s,t,h %g,%g,%g,%g,%g, log %s\n",
                  name_of(config.variant), static_cast<long long>(dc.width), static_cast<long long>(dc.height),
                  static_cast<long long>(B), static_cast<long long>(st.step), static_cast<long long>(config.steps),
-                 static_cast<long long>(epoch_size), at::get_num_threads(), csv_path.c_str());
+                 static_cast<long long>(epoch_size), at::get_num_threads(), config.options.weights.reconstruction,
+                 config.options.weights.geometric, config.options.weights.smoothness, config.options.weights.translation,
+                 config.options.weights.height, csv_path.c_str());
   if (dc.verbose && dist)
     std::fprintf(stderr,
                  "== data-parallel: %d processes x batch %lld = global batch %lld (sampler %s, from sample %lld), "

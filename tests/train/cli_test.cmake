@@ -64,6 +64,14 @@ expect_file(${WORK}/sup/eval.json)
 run(2 ${TRAIN} train ${common} --steps 2 --supervised-depth --oracle-depth --out ${WORK}/sup2)
 expect_err("--supervised-depth and --oracle-depth" "--supervised-depth with --oracle-depth")
 
+# The presets' loss weights, printed when training starts: recommended (the default), paper.
+run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --no-eval --no-pictures --out ${WORK}/preset)
+expect_err("weights r,g,s,t,h 1,0.5,0.05,0.1,0.01," "the recommended preset's weights by default")
+run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --no-eval --no-pictures --preset paper --out ${WORK}/preset)
+expect_err("weights r,g,s,t,h 1,0.5,0.05,0.1,0.001," "the paper preset's weights")
+run(2 ${TRAIN} train ${common} --preset nonsense --out ${WORK}/bad)
+expect_err("preset" "a bad --preset")
+
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
     --background-validity mask --pose-order both --no-eval --no-pictures
