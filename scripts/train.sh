@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job: trains the paper's complete method (DepthNet, Ego-PoseNet, Obj-PoseNet, forward and
 # inverse instance-wise warping, all five losses) on the built-in synthetic driving scenes, then
-# evaluates the depth on held-out frames.
+# evaluates the depth on held-out frames (insta_dm_train's defaults: --preset recommended, the
+# paper's choices with lambda_h = 0.01; --preset paper for the paper's weights).
 #   1. installs the Debian packages it needs (skipped when all are present), LibTorch included,
 #   2. configures build/ with -DINSTA_DM_BUILD_TORCH_EXAMPLES=ON and builds build/apps/insta_dm_train,
 #   3. runs it: the synthetic dataset is generated on first use into ~/.cache/insta_dm (or --cache),
