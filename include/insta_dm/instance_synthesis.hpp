@@ -211,11 +211,14 @@ SynthesisFrames<T> synthesis_frames(const InstanceReconstructionInputs<T>& in, c
 
 /// Instance k's value in channel c, sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw), and
 /// its derivatives along u and v (always written): the kernel of masked_sample and of the backward.
+/// masked_sample_partials with the mask's four taps M_i = mask[s.offset[i]] given (read once for
+/// every channel).
 template <class T>
-INSTA_DM_ALWAYS_INLINE T masked_sample_partials(const BilinearStencil<T>& s, const T* mask, const T* image, T& du, T& dv) {
+INSTA_DM_ALWAYS_INLINE T masked_sample_taps(const BilinearStencil<T>& s, const T (&taps)[4], const T* image, T& du,
+                                            T& dv) {
   T v = T(0), gu = T(0), gv = T(0);
   for (int i = 0; i < 4; ++i) {
-    const T mi = mask[s.offset[i]] * image[s.offset[i]];
+    const T mi = taps[i] * image[s.offset[i]];
     v += s.weight[i] * mi;
     gu += s.dweight_dx[i] * mi;
     gv += s.dweight_dy[i] * mi;
@@ -223,6 +226,12 @@ INSTA_DM_ALWAYS_INLINE T masked_sample_partials(const BilinearStencil<T>& s, con
   du = gu;
   dv = gv;
   return v;
+}
+
+template <class T>
+INSTA_DM_ALWAYS_INLINE T masked_sample_partials(const BilinearStencil<T>& s, const T* mask, const T* image, T& du, T& dv) {
+  const T taps[4] = {mask[s.offset[0]], mask[s.offset[1]], mask[s.offset[2]], mask[s.offset[3]]};
+  return masked_sample_taps(s, taps, image, du, dv);
 }
 
 /// Instance k's value in channel c: sum_i w_i M_i I_i (the inverse warp of M^{fw,k} (.) I^fw).
@@ -431,8 +440,11 @@ void instance_reconstruction(const InstanceReconstructionInputs<T>& in, const In
             },
             [&](Index j, Index k, const detail::Sample<T>& s) {  // eq. 11, summed by eq. 12
               const T* mask = &in.warped_masks(b, k, 0, 0);
-              for (Index c = 0; c < C; ++c)
-                rec(b, c, y, x0 + j) += detail::masked_sample(s.s, mask, &in.warped_image(b, c, 0, 0));
+              const T taps[4] = {mask[s.s.offset[0]], mask[s.s.offset[1]], mask[s.s.offset[2]], mask[s.s.offset[3]]};
+              for (Index c = 0; c < C; ++c) {
+                T du, dv;
+                rec(b, c, y, x0 + j) += detail::masked_sample_taps(s.s, taps, &in.warped_image(b, c, 0, 0), du, dv);
+              }
               if (want_prop) out.propagated_masks(b, k, y, x0 + j) = s.mask;
             });
         for (Index j = 0; j < n; ++j) {
@@ -539,10 +551,11 @@ void instance_reconstruction_backward(const InstanceReconstructionInputs<T>& in,
               r.gu = r.gv = r.dd_da = r.dd_db = r.ddx = r.ddy = r.ga = T(0);
               if (g_rec.defined()) {
                 const T* mask = &in.warped_masks(b, k, 0, 0);
+                const T taps[4] = {mask[s.s.offset[0]], mask[s.s.offset[1]], mask[s.s.offset[2]], mask[s.s.offset[3]]};
                 for (Index c = 0; c < C; ++c) {
                   const T g = g_rec(b, c, y, x0 + j);
                   T du, dv;
-                  detail::masked_sample_partials(s.s, mask, &in.warped_image(b, c, 0, 0), du, dv);
+                  detail::masked_sample_taps(s.s, taps, &in.warped_image(b, c, 0, 0), du, dv);
                   r.gu += g * du;
                   r.gv += g * dv;
                 }
