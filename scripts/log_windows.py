@@ -36,7 +36,7 @@ def main():
                 v = [float(r[c]) for r in seg if r[c] not in ("", "nan") and not math.isnan(float(r[c]))]
                 return f"{sum(v) / len(v):.4f}" if v else "-"
 
-            print(f"| {lo}-{lo + len(seg) - 1} | " + " | ".join(mean(c) for c in cols) + " |")
+            print(f"| {seg[0]['step']}-{seg[-1]['step']} | " + " | ".join(mean(c) for c in cols) + " |")
 
 
 if __name__ == "__main__":

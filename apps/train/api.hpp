@@ -6,6 +6,7 @@
 // insta_dm_train_lib (trainer.cpp), so that only those translation units pay LibTorch's compile time.
 #pragma once
 
+#include <array>
 #include <cmath>
 #include <cstdint>
 #include <string>
@@ -141,6 +142,10 @@ struct StepLog {
                                               ///< ego_motion_scale: 1 when the object motions are as large,
                                               ///< relative to the ego-motion, as they truly are
   double parked_motion_ratio = std::nan("");  ///< mean predicted |t| of parked objects / that of the ego-motion (0 ideally)
+  /// obj_motion_cos and obj_motion_ratio of the moving objects by group (MotionGroup, metrics.hpp):
+  /// [0] driving with the camera, [1] cars moving on their own, [2] pedestrians moving on their own
+  std::array<double, 3> group_motion_cos{std::nan(""), std::nan(""), std::nan("")};
+  std::array<double, 3> group_motion_ratio{std::nan(""), std::nan(""), std::nan("")};
   double seconds = 0;          ///< wall time of the step
 };
 

@@ -379,6 +379,7 @@ void ground_truth_motion(const io::KittiVisScene& s, Index t, const Association&
       const io::Matrix34d& obj_s = o->poses[static_cast<std::size_t>(fs)];
       const io::Matrix34d& obj_t = o->poses[static_cast<std::size_t>(ft)];
       if (!obj_s.allFinite() || !obj_t.allFinite()) continue;
+      b.object_group[static_cast<std::size_t>(i * N + k)] = static_cast<std::uint8_t>(motion_group(o->motion, o->object_class));
       const Eigen::Vector3d m =
           (world_to_t * RigidTransform::from_matrix(obj_s) * RigidTransform::from_matrix(obj_t).inverse() * cam_t).t;
       for (int c = 0; c < 3; ++c)
@@ -419,6 +420,7 @@ Batch Dataset::make_batch(const std::vector<std::int64_t>& samples, Rng* shared,
     b.ego_motion[static_cast<std::size_t>(d)].assign(static_cast<std::size_t>(b.B * 3), 0.0f);
     b.object_motion[static_cast<std::size_t>(d)].assign(static_cast<std::size_t>(b.B * N * 3), std::nanf(""));
   }
+  b.object_group.assign(b.has_motion ? static_cast<std::size_t>(b.B * N) : 0, 0);
   for (std::int64_t i = 0; i < b.B; ++i) {
     const std::int64_t id = samples[static_cast<std::size_t>(i)];
     const Association& as = association(id);

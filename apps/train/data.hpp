@@ -113,6 +113,9 @@ struct Batch {
   ///                    absent in either frame, or channels of different objects in the three frames).
   bool has_motion = false;  ///< every sample's scene has camera poses
   std::array<std::vector<float>, 4> ego_motion, object_motion;
+  /// (B, N) with has_motion: instance k's MotionGroup (how the object moves and what it is, from
+  /// objects.txt), for the motion checks by group; unknown where object_motion is NaN.
+  std::vector<std::uint8_t> object_group;
 };
 
 /// A held-out frame with ground truth.

@@ -36,12 +36,29 @@ using insta_dm::eval::median;
 /// How an object moves in the world (objects.txt of the synthetic data); per-pixel labels of add().
 enum class ObjectMotion : std::uint8_t { unknown = 0, parked = 1, moving = 2, with_camera = 3 };
 
+/// The groups of the training log's motion checks: objects driving with the camera, cars and
+/// pedestrians moving on their own, parked objects.
+enum class MotionGroup : std::uint8_t { unknown = 0, with_camera = 1, moving_car = 2, moving_pedestrian = 3, parked = 4 };
+
 /// ObjectMotion of an objects.txt motion name ("parked", "moving", "with_camera"); unknown otherwise.
 inline ObjectMotion object_motion_from_name(const std::string& name) {
   if (name == "parked") return ObjectMotion::parked;
   if (name == "moving") return ObjectMotion::moving;
   if (name == "with_camera") return ObjectMotion::with_camera;
   return ObjectMotion::unknown;
+}
+
+/// The MotionGroup of an objects.txt record's motion and class names.
+inline MotionGroup motion_group(const std::string& motion, const std::string& object_class) {
+  switch (object_motion_from_name(motion)) {
+    case ObjectMotion::with_camera: return MotionGroup::with_camera;
+    case ObjectMotion::parked: return MotionGroup::parked;
+    case ObjectMotion::moving:
+      return object_class == "pedestrian" ? MotionGroup::moving_pedestrian
+             : object_class == "car"      ? MotionGroup::moving_car
+                                          : MotionGroup::unknown;
+    default: return MotionGroup::unknown;
+  }
 }
 
 /// The Ego-PoseNet's odometry on the held-out scenes with camera poses (see the file comment).

@@ -122,6 +122,7 @@ struct BatchTensors {
   Tensor K;
   int64_t instances = 0;
   std::array<Tensor, 4> ego_motion, object_motion;  // ground truth (Batch::has_motion), else undefined
+  Tensor object_group;                              // (B, N) MotionGroup, with the ground truth
 };
 
 BatchTensors to_tensors(const Batch& b) {
@@ -139,6 +140,8 @@ BatchTensors to_tensors(const Batch& b) {
     t.ego_motion[d] = torch::from_blob(const_cast<float*>(b.ego_motion[d].data()), {b.B, 3}).clone();
     t.object_motion[d] = torch::from_blob(const_cast<float*>(b.object_motion[d].data()), {b.B, b.N, 3}).clone();
   }
+  if (b.has_motion)
+    t.object_group = torch::from_blob(const_cast<std::uint8_t*>(b.object_group.data()), {b.B, b.N}, torch::kUInt8).clone();
   return t;
 }
 
@@ -146,6 +149,9 @@ BatchTensors to_tensors(const Batch& b) {
 struct MotionCheck {
   double ego_cos = std::nan(""), ego_scale = std::nan(""), obj_cos = std::nan(""), obj_ratio = std::nan(""),
          parked_ratio = std::nan("");
+  // obj_cos and obj_ratio of each group: objects driving with the camera, moving cars, moving pedestrians
+  std::array<double, 3> group_cos{std::nan(""), std::nan(""), std::nan("")},
+      group_ratio{std::nan(""), std::nan(""), std::nan("")};
 };
 
 /// Objects whose true motion (ego-compensated) is below this many metres per frame count as parked.
@@ -181,20 +187,27 @@ MotionCheck check_motion(const BatchTensors& bt, const std::array<Tensor, 4>& eg
   const double true_ego = Ge.norm(2, 1).sum().item<double>();
   if (true_ego > 0) m.ego_scale = Pe.norm(2, 1).sum().item<double>() / true_ego;
   if (!obj_valid[0].defined()) return m;
-  std::vector<Tensor> po, go;
+  std::vector<Tensor> po, go, gr;
   for (int d = 0; d < 4; ++d) {
     const Tensor valid = obj_valid[d].logical_and(torch::isfinite(bt.object_motion[d]).all(-1));
     const Tensor own = ego_st ? own_motion(obj[d], (*ego_st)[d]) : obj[d].detach();
     po.push_back(own.narrow(2, 0, 3).index({valid}));
     go.push_back(bt.object_motion[d].index({valid}));
+    gr.push_back(bt.object_group.index({valid}));
   }
-  const Tensor Po = torch::cat(po), Go = torch::cat(go);
+  const Tensor Po = torch::cat(po), Go = torch::cat(go), Gr = torch::cat(gr);
+  const auto cos_ratio = [&](const Tensor& subset, double& cos, double& ratio) {
+    if (!subset.any().item<bool>()) return;
+    const Tensor p = Po.index({subset}), g = Go.index({subset});
+    cos = cosine(p, g);
+    ratio = p.norm(2, 1).sum().item<double>() / g.norm(2, 1).sum().item<double>() / m.ego_scale;
+  };
   const Tensor moving = Go.norm(2, 1) > kParkedMetres, parked = moving.logical_not();
-  if (moving.any().item<bool>()) {
-    const Tensor p = Po.index({moving}), g = Go.index({moving});
-    m.obj_cos = cosine(p, g);
-    m.obj_ratio = p.norm(2, 1).sum().item<double>() / g.norm(2, 1).sum().item<double>() / m.ego_scale;
-  }
+  cos_ratio(moving, m.obj_cos, m.obj_ratio);
+  const MotionGroup groups[3] = {MotionGroup::with_camera, MotionGroup::moving_car, MotionGroup::moving_pedestrian};
+  for (int i = 0; i < 3; ++i)
+    cos_ratio(moving.logical_and(Gr == static_cast<int>(groups[i])), m.group_cos[static_cast<std::size_t>(i)],
+              m.group_ratio[static_cast<std::size_t>(i)]);
   if (parked.any().item<bool>()) m.parked_ratio = Po.index({parked}).norm(2, 1).mean().item<double>() / Pe.norm(2, 1).mean().item<double>();
   return m;
 }
@@ -521,7 +534,7 @@ class Progress {
 const char* kCsvHeader =
     "step,epoch,lr,loss,L_r,L_g,L_s,L_t,L_h,height_prior,ego_translation,ego_forward,obj_translation,"
     "mean_depth,valid_fraction,obj_instances,seconds,ego_motion_cos,ego_motion_scale,obj_motion_cos,obj_motion_ratio,"
-    "parked_motion_ratio";
+    "parked_motion_ratio,wcam_motion_cos,wcam_motion_ratio,car_motion_cos,car_motion_ratio,ped_motion_cos,ped_motion_ratio";
 
 const char* kEvalCsvHeader =
     "step,abs_rel_all,abs_rel_background,abs_rel_object,sq_rel_all,rmse_all,rmse_log_all,a1_all,a1_background,"
@@ -544,13 +557,16 @@ void prepare_csv(const std::string& path, const char* header, int64_t keep_below
 }
 
 void append_csv(std::ofstream& f, const StepLog& s) {
-  char buf[500];
+  char buf[700];
   std::snprintf(buf, sizeof buf,
-                "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f,%.6g,%.6g,%.6g,%.6g,%.6g\n",
+                "%lld,%lld,%.6g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.9g,%.6g,%.6g,%.6g,%.6g,%.6g,%lld,%.4f,%.6g,%.6g,%.6g,%.6g,%.6g,"
+                "%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n",
                 static_cast<long long>(s.step), static_cast<long long>(s.epoch), s.lr, s.loss, s.reconstruction,
                 s.geometric, s.smoothness, s.translation, s.height, s.height_prior, s.ego_translation, s.ego_forward,
                 s.obj_translation, s.mean_depth, s.valid_fraction, static_cast<long long>(s.instances), s.seconds,
-                s.ego_motion_cos, s.ego_motion_scale, s.obj_motion_cos, s.obj_motion_ratio, s.parked_motion_ratio);
+                s.ego_motion_cos, s.ego_motion_scale, s.obj_motion_cos, s.obj_motion_ratio, s.parked_motion_ratio,
+                s.group_motion_cos[0], s.group_motion_ratio[0], s.group_motion_cos[1], s.group_motion_ratio[1],
+                s.group_motion_cos[2], s.group_motion_ratio[2]);
   f << buf;
   f.flush();
 }
@@ -980,6 +996,8 @@ TrainResult train_model(const TrainConfig& config) {
     log.obj_motion_cos = r.motion.obj_cos;
     log.obj_motion_ratio = r.motion.obj_ratio;
     log.parked_motion_ratio = r.motion.parked_ratio;
+    log.group_motion_cos = r.motion.group_cos;
+    log.group_motion_ratio = r.motion.group_ratio;
     bool finite = std::isfinite(loss);
     if (finite) r.loss.backward();
     int64_t bytes_reduced = 0;
