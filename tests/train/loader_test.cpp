@@ -355,6 +355,15 @@ TEST_CASE("loader: ground-truth ego and object motions from poses/ and objects/"
       if (!frame3)
         for (float v : c) CHECK(v == Approx(0).margin(1e-6));
     }
+  // The motion checks' groups (objects.txt): A a moving car, B parked; C unknown in the samples
+  // where its motion is (sample 2 always; sample 1 only in two directions, so its group is kept).
+  REQUIRE(b.object_group.size() == 9);
+  for (Index i = 0; i < 3; ++i) {
+    CHECK(b.object_group[static_cast<std::size_t>(i * 3 + 0)] == static_cast<std::uint8_t>(MotionGroup::moving_car));
+    CHECK(b.object_group[static_cast<std::size_t>(i * 3 + 1)] == static_cast<std::uint8_t>(MotionGroup::parked));
+  }
+  CHECK(b.object_group[2] == static_cast<std::uint8_t>(MotionGroup::parked));
+  CHECK(b.object_group[8] == static_cast<std::uint8_t>(MotionGroup::unknown));
 
   SECTION("a horizontal flip mirrors the x components") {
     DataConfig c = config_for(root);

@@ -116,6 +116,12 @@ TEST_CASE("metrics: object pixels split by motion label; background and unknown 
   CHECK(object_motion_from_name("parked") == ObjectMotion::parked);
   CHECK(object_motion_from_name("moving") == ObjectMotion::moving);
   CHECK(object_motion_from_name("car") == ObjectMotion::unknown);
+  CHECK(motion_group("with_camera", "car") == MotionGroup::with_camera);
+  CHECK(motion_group("moving", "car") == MotionGroup::moving_car);
+  CHECK(motion_group("moving", "pedestrian") == MotionGroup::moving_pedestrian);
+  CHECK(motion_group("parked", "pedestrian") == MotionGroup::parked);
+  CHECK(motion_group("moving", "cyclist") == MotionGroup::unknown);
+  CHECK(motion_group("flying", "car") == MotionGroup::unknown);
 }
 
 TEST_CASE("metrics JSON and table name every subset", "[metrics]") {
