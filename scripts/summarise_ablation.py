@@ -111,7 +111,7 @@ def main():
              f"motion checks over the last {a.tenth:g} of the steps.", "",
              "| variant | n | " + " | ".join(n for _, n in SUBSETS) + " | w/ cam log ratio | obj ratio | obj cos | parked ratio | "
              "moving < constant | all < constant |",
-             "| --- | --- |" + " --- |" * (len(SUBSETS) + 7)]
+             "| --- | --- |" + " --- |" * (len(SUBSETS) + 6)]
     for v in variants:
         done = {s: r for s, r in runs[v].items() if r}
         cols = {k: spread([r["abs_rel"].get(k) for r in done.values()]) for k, _ in SUBSETS}
