@@ -538,7 +538,7 @@ const char* kCsvHeader =
 
 const char* kEvalCsvHeader =
     "step,abs_rel_all,abs_rel_background,abs_rel_object,sq_rel_all,rmse_all,rmse_log_all,a1_all,a1_background,"
-    "a1_object,abs_rel_parked,abs_rel_moving,abs_rel_with_camera";
+    "a1_object,abs_rel_parked,abs_rel_moving,abs_rel_with_camera,ate_snippet3,ate_sim3";
 
 void prepare_csv(const std::string& path, const char* header, int64_t keep_below) {
   // Keeps the rows whose step is below keep_below (a resumed run continues the same file).
@@ -579,10 +579,14 @@ void append_eval_csv(std::ofstream& f, int64_t steps_done, const EvalResult& e) 
     if (m.images > 0) std::snprintf(c, sizeof c, "%.6g", m.abs_rel);
     return std::string(c);
   };
-  std::snprintf(buf, sizeof buf, "%lld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%s,%s,%s\n",
+  // The Ego-PoseNet's odometry (metres), empty without held-out camera poses.
+  char ate3[32] = "", ate[32] = "";
+  if (e.odometry.evaluated) std::snprintf(ate3, sizeof ate3, "%.6g", e.odometry.snippet3_mean);
+  if (e.odometry.ate_sequences > 0) std::snprintf(ate, sizeof ate, "%.6g", e.odometry.ate_rmse);
+  std::snprintf(buf, sizeof buf, "%lld,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%s,%s,%s,%s,%s\n",
                 static_cast<long long>(steps_done), e.all.abs_rel, e.background.abs_rel, e.object.abs_rel,
                 e.all.sq_rel, e.all.rmse, e.all.rmse_log, e.all.a1, e.background.a1, e.object.a1,
-                cell(e.parked).c_str(), cell(e.moving).c_str(), cell(e.with_camera).c_str());
+                cell(e.parked).c_str(), cell(e.moving).c_str(), cell(e.with_camera).c_str(), ate3, ate);
   f << buf;
   f.flush();
 }
@@ -882,9 +886,11 @@ TrainResult train_model(const TrainConfig& config) {
   // --eval-every: held-out metrics during training (row "step" = steps done; evaluation runs in
   // eval mode without gradients and draws no random numbers, so it leaves the training unchanged).
   std::vector<EvalFrame> eval_frames;
+  std::vector<EvalSequence> eval_sequences;
   std::ofstream eval_csv;
   if (config.eval_every > 0 && lead) {
     eval_frames = data.eval_frames();
+    eval_sequences = data.eval_sequences();
     if (eval_frames.empty()) {
       if (dc.verbose) std::fprintf(stderr, "== --eval-every: no held-out frames with ground-truth depth\n");
     } else {
@@ -1069,6 +1075,7 @@ TrainResult train_model(const TrainConfig& config) {
     }
     if (eval_csv.is_open() && st.step % config.eval_every == 0) {
       result.eval_history.emplace_back(st.step, evaluate_model(model, eval_frames));
+      result.eval_history.back().second.odometry = evaluate_odometry(model, eval_sequences);
       append_eval_csv(eval_csv, st.step, result.eval_history.back().second);
       apply_batch_norm_mode(model, config.batch_norm);  // evaluate_model restores train mode
     }

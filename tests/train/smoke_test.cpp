@@ -198,6 +198,12 @@ TEST_CASE("--eval-every: held-out metrics during training, the training unchange
   CHECK(rows[1][0] == "6");
   CHECK(std::stod(rows[1][1]) == Approx(b.eval.all.abs_rel).epsilon(1e-5));
   CHECK(std::stod(rows[1][3]) == Approx(b.eval.object.abs_rel).epsilon(1e-5));
+  // The Ego-PoseNet's odometry in the columns ate_snippet3 and ate_sim3, as at the end of the run.
+  CHECK(header.find(",ate_snippet3,ate_sim3") != std::string::npos);
+  REQUIRE(b.eval.odometry.evaluated);
+  CHECK(b.eval_history[1].second.odometry.snippet3_mean == b.eval.odometry.snippet3_mean);
+  CHECK(std::stod(rows[1][13]) == Approx(b.eval.odometry.snippet3_mean).epsilon(1e-5));
+  CHECK(b.eval_history[0].second.odometry.snippet3_mean != b.eval.odometry.snippet3_mean);
 
   // A run that stops (NaN) after the row of step 3 was written but with the checkpoint of step 2
   // on disk: resuming drops that row and writes it again, so rows 3 and 6 appear once each.
