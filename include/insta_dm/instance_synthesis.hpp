@@ -12,7 +12,7 @@
 //        masks (eq. 13)        M^k = round(F_iw(M^{fw,k}, D_t, P^k_{t->s}))   (Options::mask_rounding)
 //        image (eq. 12)        I^ = I^iw,0 + sum_k I^{fw->iw,k}
 //        valid (eq. 14)        M^ = M^0 [p_s in view] + sum_k M^k   (Options::background_validity)
-//        inconsistency (17-19) Ddiff = M^0 dd(D^iw,0, D^sc,0) + sum_k M^k dd(D^{fw->iw,k}, D^sc,k)
+//        inconsistency (15-17) Ddiff = M^0 dd(D^iw,0, D^sc,0) + sum_k M^k dd(D^{fw->iw,k}, D^sc,k)
 //                              dd(a, b) = |a - b| / (a + b), where D^iw,0 = D_s sampled with the
 //                              background motion, D^{fw->iw,k} = D^fw sampled with P^k, and D^sc the
 //                              computed depths of the two inverse warps (inverse_warp.hpp)
