@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <cstdio>
+#include <utility>
 #include <vector>
 
 #include <insta_dm/objective.hpp>
@@ -93,6 +94,26 @@ double err2(const Tensor<float, 4>& a, const Tensor<float, 4>& b, Index y, Index
   double e = 0;
   for (Index c = 0; c < 3; ++c) e += std::pow(double(a(0, c, y, x)) - double(b(0, c, y, x)), 2);
   return e;
+}
+
+/// The car driving with the camera with the most pixels in the pair (its smaller count of the two
+/// frames), and that count; -1 without one.
+std::pair<Index, Index> largest_with_camera(const TruePair& p) {
+  Index best = -1, best_px = 0;
+  for (Index k = 0; k < p.N; ++k) {
+    if (p.scene.objects[static_cast<std::size_t>(k)].motion != MotionKind::with_camera) continue;
+    Index n = 0, m = 0;
+    for (Index y = 0; y < p.H; ++y)
+      for (Index x = 0; x < p.W; ++x) {
+        n += p.masks[0](0, k, y, x) != 0.0f;
+        m += p.masks[1](0, k, y, x) != 0.0f;
+      }
+    if (std::min(n, m) > best_px) {
+      best_px = std::min(n, m);
+      best = k;
+    }
+  }
+  return {best, best_px};
 }
 
 }  // namespace
@@ -216,20 +237,8 @@ TEST_CASE("scenes: the objective is minimal at the true depth and object motion"
   // instance-wise warp is blind to a depth scale (forward and inverse translations cancel), which is
   // why the paper adds L_h: the instance-wise objective here is L_r + 0.5 L_g on the car plus its L_h.
   const TruePair p(generated(3), 0);
-  Index best = -1, best_px = 0;
-  for (Index k = 0; k < p.N; ++k) {
-    if (p.scene.objects[static_cast<std::size_t>(k)].motion != MotionKind::with_camera) continue;
-    Index n = 0, m = 0;
-    for (Index y = 0; y < p.H; ++y)
-      for (Index x = 0; x < p.W; ++x) {
-        n += p.masks[0](0, k, y, x) != 0.0f;
-        m += p.masks[1](0, k, y, x) != 0.0f;
-      }
-    if (std::min(n, m) > best_px) {
-      best_px = std::min(n, m);
-      best = k;
-    }
-  }
+  const std::pair<Index, Index> car = largest_with_camera(p);
+  const Index best = car.first, best_px = car.second;
   REQUIRE(best >= 0);
   REQUIRE(best_px > 300);
   Options opt;
@@ -303,14 +312,8 @@ TEST_CASE("scenes: with an under-estimated object motion, L_g places a car drivi
   // ~|(1 - c) t_z| / (2 D): the further the car is placed, the smaller L_g (eq. 20), whatever its
   // texture. At c = 1 the warp is blind to the car's depth scale (the case above).
   const TruePair p(generated(3), 0);
-  Index best = -1, best_px = 0;
-  for (Index k = 0; k < p.N; ++k) {
-    if (p.scene.objects[static_cast<std::size_t>(k)].motion != MotionKind::with_camera) continue;
-    Index n = 0;
-    for (Index y = 0; y < p.H; ++y)
-      for (Index x = 0; x < p.W; ++x) n += p.masks[0](0, k, y, x) != 0.0f && p.masks[1](0, k, y, x) != 0.0f;
-    if (n > best_px) best_px = n, best = k;
-  }
+  const std::pair<Index, Index> car = largest_with_camera(p);
+  const Index best = car.first, best_px = car.second;
   REQUIRE(best >= 0);
   const int id = int(best + 1);
   // its own motion P^k_{t->fw} per direction (target -> intermediate frame; see TruePair)
