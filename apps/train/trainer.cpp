@@ -1105,7 +1105,8 @@ TrainResult train_model(const TrainConfig& config) {
         if (dc.verbose) std::fprintf(stderr, "== no held-out frames with ground-truth depth: no evaluation\n");
       } else {
         result.eval = evaluate_model(model, frames, &result.eval_constant);
-        result.eval.odometry = evaluate_odometry(model, data.eval_sequences());
+        if (eval_sequences.empty()) eval_sequences = data.eval_sequences();  // already read for --eval-every
+        result.eval.odometry = evaluate_odometry(model, eval_sequences);
         result.evaluated = true;
         write_text_file(join_path(config.out, "eval.json"), eval_json(result.eval) + "\n");
         write_text_file(join_path(config.out, "eval_constant.json"), eval_json(result.eval_constant) + "\n");

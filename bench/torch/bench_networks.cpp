@@ -50,6 +50,7 @@ std::string load_average() {
 
 struct Case {
   std::string name;
+  std::function<void()> prepare;  // the setting (memory format, oneDNN), outside the timed call
   std::function<void()> run;
 };
 
@@ -59,24 +60,39 @@ int main(int argc, char** argv) {
   std::vector<int> threads = {1, 2};
   int repeats = 7, batch = 4, instances = 46, native = 0;
   int64_t W = 208, H = 64;
+  if (argc % 2 == 0) {
+    std::fprintf(stderr, "bench_networks: every option takes a value, got %d arguments\n", argc - 1);
+    return 2;
+  }
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i], v = argv[i + 1];
-    if (a == "--threads") threads = parse_list(v);
-    else if (a == "--repeats") repeats = std::stoi(v);
-    else if (a == "--batch") batch = std::stoi(v);
-    else if (a == "--instances") instances = std::stoi(v);
-    else if (a == "--native") native = std::stoi(v);
-    else if (a == "--size") {
-      const auto x = v.find('x');
-      W = std::stoll(v.substr(0, x));
-      H = std::stoll(v.substr(x + 1));
-    } else {
-      std::fprintf(stderr, "bench_networks: unknown option %s\n", a.c_str());
+    try {
+      if (a == "--threads") threads = parse_list(v);
+      else if (a == "--repeats") repeats = std::stoi(v);
+      else if (a == "--batch") batch = std::stoi(v);
+      else if (a == "--instances") instances = std::stoi(v);
+      else if (a == "--native") native = std::stoi(v);
+      else if (a == "--size") {
+        const auto x = v.find('x');
+        if (x == std::string::npos) throw std::invalid_argument("no 'x'");
+        W = std::stoll(v.substr(0, x));
+        H = std::stoll(v.substr(x + 1));
+      } else {
+        std::fprintf(stderr, "bench_networks: unknown option %s\n", a.c_str());
+        return 2;
+      }
+    } catch (const std::exception&) {
+      std::fprintf(stderr, "bench_networks: %s expects %s, got '%s'\n", a.c_str(),
+                   a == "--size" ? "WxH" : a == "--threads" ? "a comma-separated list of integers" : "an integer",
+                   v.c_str());
       return 2;
     }
   }
-  if (repeats < 1 || batch < 1 || instances < 1 || W < 16 || H < 16) {
-    std::fprintf(stderr, "bench_networks: --repeats, --batch, --instances must be >= 1 and --size at least 16x16\n");
+  const bool threads_ok = !threads.empty() && std::all_of(threads.begin(), threads.end(), [](int t) { return t >= 1; });
+  if (repeats < 1 || batch < 1 || instances < 1 || W < 16 || H < 16 || !threads_ok) {
+    std::fprintf(stderr,
+                 "bench_networks: --repeats, --batch, --instances and every --threads entry must be >= 1 and --size "
+                 "at least 16x16\n");
     return 2;
   }
   torch::manual_seed(0);
@@ -93,7 +109,6 @@ int main(int argc, char** argv) {
                                  static_cast<torch::nn::Module*>(obj.get())})
       for (auto& p : m->parameters())
         if (p.dim() == 4) p.set_data(p.contiguous(mf));
-    return mf;
   };
   const auto train_step = [](torch::nn::Module& m, const std::function<torch::Tensor()>& f) {
     m.zero_grad(/*set_to_none=*/true);  // the gradients take the layout of their parameters
@@ -108,45 +123,45 @@ int main(int argc, char** argv) {
       for (bool mkl : {true, false}) {
         if (!mkl && (cl || !native)) continue;  // channels_last is a oneDNN layout
         const std::string tag = std::string(cl ? "channels_last" : "contiguous") + (mkl ? "" : ", oneDNN off");
-        const auto prep = [=, &set_format]() {
+        const auto prepare = [=, &set_format]() {
           at::globalContext().setUserEnabledMkldnn(mkl);
-          return set_format(cl);
+          set_format(cl);
         };
-        cases.push_back({"DepthNet fwd+bwd (" + std::to_string(3 * batch) + " frames), " + tag, [=, &depth, &train_step]() {
-                           const auto mf = prep();
-                           const torch::Tensor x = frames.contiguous(mf);
-                           train_step(*depth, [&] { return depth->forward(x); });
-                         }});
-        cases.push_back({"Ego-PoseNet fwd+bwd (" + std::to_string(2 * batch) + " pairs), " + tag, [=, &ego, &train_step]() {
-                           const auto mf = prep();
-                           const torch::Tensor a = ego_a.contiguous(mf), b = ego_b.contiguous(mf);
-                           train_step(*ego, [&] { return ego->forward(a, b); });
-                         }});
-        cases.push_back({"Obj-PoseNet fwd+bwd (" + std::to_string(instances) + " pairs), " + tag, [=, &obj, &train_step]() {
-                           const auto mf = prep();
-                           const torch::Tensor a = obj_a.contiguous(mf), b = obj_b.contiguous(mf);
-                           train_step(*obj, [&] { return obj->forward(a, b); });
-                         }});
+        const auto mf = cl ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+        const torch::Tensor x = frames.contiguous(mf);
+        cases.push_back({"DepthNet fwd+bwd (" + std::to_string(3 * batch) + " frames), " + tag, prepare,
+                         [=, &depth, &train_step]() { train_step(*depth, [&] { return depth->forward(x); }); }});
+        const auto pose_case = [&](const std::string& name, PoseNet& net, const torch::Tensor& a0, const torch::Tensor& b0) {
+          const torch::Tensor a = a0.contiguous(mf), b = b0.contiguous(mf);
+          cases.push_back({name + ", " + tag, prepare, [=, &net, &train_step]() { train_step(*net, [&] { return net->forward(a, b); }); }});
+        };
+        pose_case("Ego-PoseNet fwd+bwd (" + std::to_string(2 * batch) + " pairs)", ego, ego_a, ego_b);
+        pose_case("Obj-PoseNet fwd+bwd (" + std::to_string(instances) + " pairs)", obj, obj_a, obj_b);
         if (mkl) {
-          cases.push_back({"DepthNet eval fwd, NoGradGuard, " + tag, [=, &depth]() {
-                             const auto mf = prep();
-                             depth->eval();
-                             torch::NoGradGuard ng;
-                             (void)depth->forward(frames.contiguous(mf));
-                             depth->train();
-                           }});
-          cases.push_back({"DepthNet eval fwd, InferenceMode, " + tag, [=, &depth]() {
-                             const auto mf = prep();
-                             depth->eval();
-                             c10::InferenceMode im;
-                             (void)depth->forward(frames.contiguous(mf));
-                             depth->train();
-                           }});
+          const auto eval_case = [&](const std::string& mode, const std::function<void()>& forward) {
+            cases.push_back({"DepthNet eval fwd, " + mode + ", " + tag, prepare, [=, &depth]() {
+                               depth->eval();
+                               forward();
+                               depth->train();
+                             }});
+          };
+          eval_case("NoGradGuard", [=, &depth]() {
+            torch::NoGradGuard ng;
+            (void)depth->forward(x);
+          });
+          eval_case("InferenceMode", [=, &depth]() {
+            c10::InferenceMode im;
+            (void)depth->forward(x);
+          });
         }
       }
-    for (auto& c : cases) c.run();  // warm-up
+    for (auto& c : cases) {  // warm-up
+      c.prepare();
+      c.run();
+    }
     for (int r = 0; r < repeats; ++r)
       for (auto& c : cases) {
+        c.prepare();
         const double t0 = now_ms();
         c.run();
         const std::string key = std::to_string(t) + "|" + c.name;

@@ -445,6 +445,10 @@ TEST_CASE("loader: images are resized by the library, area to shrink and bilinea
   CHECK(down(0, 0, 1) == Approx((0.75 + 1.25) / 2));  // area: the mean of columns 2 and 3
   const auto same = insta_dm::resize_image(up, 2, 4, insta_dm::ResizeFilter::area);
   for (Index i = 0; i < 8; ++i) CHECK(down.data()[i] == same.data()[i]);
+  // masks and depth: the nearest input pixel, x_src = floor((x + 0.5) / 2)
+  const auto nn = insta_dm::resize_image(img, 2, 8, insta_dm::ResizeFilter::nearest);
+  CHECK(nn(0, 0, 2) == 1.0f);
+  CHECK(nn(0, 0, 7) == 3.0f);
 }
 
 TEST_CASE("loader: clear errors for bad folders and options", "[loader]") {
