@@ -4,6 +4,7 @@ insta_dm_tests = [
   'test_camera',
   'test_eval_depth',
   'test_eval_odometry',
+  'test_fast_losses',
   'test_flo',
   'test_forward_warp',
   'test_image',

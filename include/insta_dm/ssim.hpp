@@ -46,8 +46,11 @@
 #include <vector>
 
 #include "detail/check.hpp"
+#include "detail/vector_math.hpp"
 #include "parallel.hpp"
 #include "tensor.hpp"
+
+INSTA_DM_SIMD_WARNINGS_OFF
 
 namespace insta_dm {
 
@@ -77,11 +80,14 @@ using ssim_accumulator_t = typename SsimAccumulator<T>::type;
 template <class T>
 struct SsimWorkspace {
   using Acc = ssim_accumulator_t<T>;
-  std::vector<Acc> rows;   // per OpenMP thread: 10 row buffers of W values
-  std::vector<Acc> grads;  // backward: the four G maps, 4 x (B, C, H, W)
+  std::vector<Acc> rows;   // per OpenMP thread: 10 (forward) or 23 (backward) row buffers of W values
+  std::vector<Acc> grads;  // unused since the backward keeps its G rows in `rows` (kept for callers)
 };
 
 namespace detail {
+
+/// Rows per block of ssim_backward (each block recomputes the G rows just outside it).
+constexpr Index kSsimBackwardBlock = 32;
 
 /// Reflection of an index into [0, n-1] for a pad of 1 (n >= 2): -1 -> 1, n -> n-2.
 inline Index reflect_index(Index i, Index n) { return i < 0 ? -i : (i >= n ? 2 * (n - 1) - i : i); }
@@ -110,25 +116,22 @@ inline void check_ssim_constants(const char* fn, const SsimConstants& c) {
   check_positive_finite(fn, "constants.c2", c.c2);
 }
 
-/// The five box means of row `row` of plane (b, c): m[k * W + i] for k = mu_x, mu_y, box(x^2),
-/// box(y^2), box(x y). v is a scratch row buffer of 5 W values. Accumulated in A (the inputs are
-/// converted to A before any arithmetic).
-template <class T, class A = ssim_accumulator_t<T>>
-void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const T, 4>& Y, Index b, Index c,
-                        Index row, Index H, Index W, A* v, A* m) {
-  const Index r0 = reflect_index(row - 1, H), r2 = reflect_index(row + 1, H);
-  const T* x0 = &X(b, c, r0, 0);
-  const T* x1 = &X(b, c, row, 0);
-  const T* x2 = &X(b, c, r2, 0);
-  const T* y0 = &Y(b, c, r0, 0);
-  const T* y1 = &Y(b, c, row, 0);
-  const T* y2 = &Y(b, c, r2, 0);
-  const Index sx = X.stride(3), sy = Y.stride(3);
+/// The five box means of one row from its three input rows (x0, x1, x2: rows row-1, row, row+1
+/// after reflection; likewise y) with column strides sx, sy (Unit: both 1, so that the loops
+/// vectorise; the same arithmetic either way): m[k * W + i] for k = mu_x, mu_y, box(x^2), box(y^2),
+/// box(x y). v is a scratch row buffer of 5 W values (the column sums; `rows` false: only those).
+/// Accumulated in A.
+template <bool Unit, class T, class A>
+INSTA_DM_ALWAYS_INLINE void ssim_box_means_rows(const T* x0, const T* x1, const T* x2, const T* y0, const T* y1,
+                                                const T* y2, Index sx_, Index sy_, Index W, A* v, A* m,
+                                                bool rows = true) {
+  const Index sx = Unit ? 1 : sx_, sy = Unit ? 1 : sy_;
   A* vx = v;
   A* vy = v + W;
   A* vxx = v + 2 * W;
   A* vyy = v + 3 * W;
   A* vxy = v + 4 * W;
+  INSTA_DM_OMP(simd)
   for (Index i = 0; i < W; ++i) {
     const A a0 = A(x0[i * sx]), a1 = A(x1[i * sx]), a2 = A(x2[i * sx]);
     const A c0 = A(y0[i * sy]), c1 = A(y1[i * sy]), c2 = A(y2[i * sy]);
@@ -138,14 +141,31 @@ void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const 
     vyy[i] = c0 * c0 + c1 * c1 + c2 * c2;
     vxy[i] = a0 * c0 + a1 * c1 + a2 * c2;
   }
+  if (!rows) return;  // the caller sums along the row itself
   const A ninth = A(1) / A(9);
   for (int k = 0; k < 5; ++k) {
     const A* vk = v + k * W;
     A* mk = m + k * W;
     mk[0] = (vk[1] + vk[0] + vk[1]) * ninth;
-    for (Index i = 1; i + 1 < W; ++i) mk[i] = (vk[i - 1] + vk[i] + vk[i + 1]) * ninth;
+    INSTA_DM_OMP(simd)
+    for (Index i = 1; i < W - 1; ++i) mk[i] = (vk[i - 1] + vk[i] + vk[i + 1]) * ninth;
     mk[W - 1] = (vk[W - 2] + vk[W - 1] + vk[W - 2]) * ninth;
   }
+}
+
+/// The five box means of row `row` of plane (b, c): m[k * W + i] for k = mu_x, mu_y, box(x^2),
+/// box(y^2), box(x y). v is a scratch row buffer of 5 W values. Accumulated in A (the inputs are
+/// converted to A before any arithmetic).
+template <class T, class A = ssim_accumulator_t<T>>
+void ssim_box_means_row(const TensorView<const T, 4>& X, const TensorView<const T, 4>& Y, Index b, Index c,
+                        Index row, Index H, Index W, A* v, A* m) {
+  const Index r0 = reflect_index(row - 1, H), r2 = reflect_index(row + 1, H);
+  const T *x0 = &X(b, c, r0, 0), *x1 = &X(b, c, row, 0), *x2 = &X(b, c, r2, 0);
+  const T *y0 = &Y(b, c, r0, 0), *y1 = &Y(b, c, row, 0), *y2 = &Y(b, c, r2, 0);
+  if (X.stride(3) == 1 && Y.stride(3) == 1)
+    ssim_box_means_rows<true>(x0, x1, x2, y0, y1, y2, 1, 1, W, v, m);
+  else
+    ssim_box_means_rows<false>(x0, x1, x2, y0, y1, y2, X.stride(3), Y.stride(3), W, v, m);
 }
 
 /// The four terms of SSIM at one pixel from its box means (T: the accumulator type).
@@ -218,18 +238,43 @@ void ssim(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, cons
   const int threads = max_threads();
   ws.rows.resize(static_cast<std::size_t>(threads) * static_cast<std::size_t>(10 * W));
   const Index rows = B * C * H;
+  const A ninth = A(1) / A(9);
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index r = 0; r < rows; ++r) {
     const Index b = r / (C * H), c = (r / H) % C, row = r % H;
     A* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * static_cast<std::size_t>(10 * W);
     A* m = v + 5 * W;
-    detail::ssim_box_means_row(x, y, b, c, row, H, W, v, m);
-    T* o = &out(b, c, row, 0);
-    const Index so = out.stride(3);
-    for (Index i = 0; i < W; ++i) {
-      const detail::SsimTerms<A> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      o[i * so] = static_cast<T>(t.value());
+    // the column sums (ssim_box_means_row's first pass); the row sums inline below, the same arithmetic
+    const Index r0 = detail::reflect_index(row - 1, H), r2 = detail::reflect_index(row + 1, H);
+    const T *x0 = &x(b, c, r0, 0), *x1 = &x(b, c, row, 0), *x2 = &x(b, c, r2, 0);
+    const T *y0 = &y(b, c, r0, 0), *y1 = &y(b, c, row, 0), *y2 = &y(b, c, r2, 0);
+    const bool unit = x.stride(3) == 1 && y.stride(3) == 1 && out.stride(3) == 1;
+    if (!unit) {
+      detail::ssim_box_means_rows<false>(x0, x1, x2, y0, y1, y2, x.stride(3), y.stride(3), W, v, m);
+      T* o = &out(b, c, row, 0);
+      const Index so = out.stride(3);
+      for (Index i = 0; i < W; ++i)
+        o[i * so] = static_cast<T>(detail::SsimTerms<A>(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2).value());
+      continue;
     }
+    detail::ssim_box_means_rows<true>(x0, x1, x2, y0, y1, y2, 1, 1, W, v, m, /*rows=*/false);
+    T* o = &out(b, c, row, 0);
+    const A *vx = v, *vy = v + W, *vxx = v + 2 * W, *vyy = v + 3 * W, *vxy = v + 4 * W;
+    for (Index i : {Index(0), W - 1}) {
+      const Index l = i == 0 ? 1 : W - 2, rr = i == 0 ? 1 : W - 2;  // reflected neighbours
+      o[i] = static_cast<T>(detail::SsimTerms<A>((vx[l] + vx[i] + vx[rr]) * ninth, (vy[l] + vy[i] + vy[rr]) * ninth,
+                                                 (vxx[l] + vxx[i] + vxx[rr]) * ninth, (vyy[l] + vyy[i] + vyy[rr]) * ninth,
+                                                 (vxy[l] + vxy[i] + vxy[rr]) * ninth, c1, c2)
+                                .value());
+    }
+    INSTA_DM_OMP(simd)
+    for (Index i = 1; i < W - 1; ++i)
+      o[i] = static_cast<T>(detail::SsimTerms<A>((vx[i - 1] + vx[i] + vx[i + 1]) * ninth,
+                                                 (vy[i - 1] + vy[i] + vy[i + 1]) * ninth,
+                                                 (vxx[i - 1] + vxx[i] + vxx[i + 1]) * ninth,
+                                                 (vyy[i - 1] + vyy[i] + vyy[i + 1]) * ninth,
+                                                 (vxy[i - 1] + vxy[i] + vxy[i + 1]) * ninth, c1, c2)
+                                .value());
   }
 }
 
@@ -255,6 +300,11 @@ struct NoPointwiseGrad {
 /// way (the L1 term of the photometric error), and, when `ssim_out` is defined, the SSIM map
 /// written on the way. Shapes checked by the caller. All intermediate values are accumulator values
 /// (ssim_accumulator_t<T>); upstream, pointwise and the outputs are in T.
+///
+/// Each plane is processed in blocks of kSsimBackwardBlock rows; within a block the G rows live in
+/// a ring of three (rows row - 1, row, row + 1), so that no G map of the batch is stored. A block
+/// recomputes the G rows just outside it (the same values as the neighbouring block's), so the
+/// results do not depend on the blocks' assignment to threads.
 template <class T, class Upstream, class Pointwise>
 void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const T, 4>& y, Upstream&& upstream,
                         Pointwise&& pointwise, const TensorView<T, 4>& grad_x, const TensorView<T, 4>& grad_y,
@@ -263,80 +313,147 @@ void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const 
   const Index B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
   const A c1 = static_cast<A>(constants.c1), c2 = static_cast<A>(constants.c2);
   const int threads = max_threads();
-  const std::size_t row_len = static_cast<std::size_t>(10 * W);
+  // per thread: v (5 W), m (5 W), the ring of G rows (3 x 4 W), g (W)
+  const std::size_t row_len = static_cast<std::size_t>(23 * W);
   ws.rows.resize(static_cast<std::size_t>(threads) * row_len);
-  const Index plane = H * W, n = B * C * plane;
-  ws.grads.resize(static_cast<std::size_t>(4 * n));
-  A* const G = ws.grads.data();  // G_mx, G_my, G_mxx (= G_myy), G_mxy, each (B, C, H, W)
-  const Index rows = B * C * H;
+  const Index per_plane = (H + kSsimBackwardBlock - 1) / kSsimBackwardBlock;
+  const Index blocks = B * C * per_plane;
   const A ninth = A(1) / A(9);
+  const bool unit = x.stride(3) == 1 && y.stride(3) == 1;
+  const Index sx = x.stride(3), sy = y.stride(3);
 
-  // 1. dL/d(box means) per pixel, with the 1/9 of the mean folded in.
   INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < rows; ++r) {
-    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    A* v = ws.rows.data() + static_cast<std::size_t>(thread_index()) * row_len;
-    A* m = v + 5 * W;
-    ssim_box_means_row(x, y, b, c, row, H, W, v, m);
-    const Index base = r * W;
-    T* so = ssim_out.defined() ? &ssim_out(b, c, row, 0) : nullptr;
-    const Index sso = ssim_out.defined() ? ssim_out.stride(3) : 0;
-    for (Index i = 0; i < W; ++i) {
-      const A mx = m[i], my = m[W + i];
-      const SsimTerms<A> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
-      const A inv1 = A(1) / t.d1, inv2 = A(1) / t.d2, invD = inv1 * inv2;
-      const A value = t.value();
-      const T value_t = static_cast<T>(value);  // as the forward computes it, bit for bit
-      if (so) so[i * sso] = value_t;
-      const A g = A(upstream(b, c, row, i, value_t)) * ninth;
-      const A gs = g * value;
-      const A a1 = g * t.n2 * invD, a2 = g * t.n1 * invD, b1 = -gs * inv1, b2 = -gs * inv2;
-      G[base + i] = A(2) * my * (a1 - a2) + A(2) * mx * (b1 - b2);
-      G[n + base + i] = A(2) * mx * (a1 - a2) + A(2) * my * (b1 - b2);
-      G[2 * n + base + i] = b2;
-      G[3 * n + base + i] = A(2) * a2;
-    }
-  }
-
-  // 2. The adjoint box filter of the G maps (columns, then rows), combined with x and y.
-  INSTA_DM_OMP(parallel for schedule(static))
-  for (Index r = 0; r < rows; ++r) {
-    const Index b = r / (C * H), c = (r / H) % C, row = r % H;
-    A* v = ws.rows.data() + static_cast<std::size_t>(detail::thread_index()) * row_len;
-    A* a = v + 5 * W;
-    const Index pbase = (r - row) * W;  // start of plane (b, c) in the G maps
-    const detail::AdjointRows adj(row, H);
-    for (int k = 0; k < 4; ++k) {
-      A* vk = v + k * W;
-      for (int j = 0; j < adj.count; ++j) {
-        const A* Gj = G + k * n + pbase + adj.rows[j] * W;
-        if (j == 0 && adj.weight[j] == 1)
-          for (Index i = 0; i < W; ++i) vk[i] = Gj[i];
-        else if (j == 0)
-          for (Index i = 0; i < W; ++i) vk[i] = Gj[i] + Gj[i];
-        else if (adj.weight[j] == 1)
-          for (Index i = 0; i < W; ++i) vk[i] += Gj[i];
-        else
-          for (Index i = 0; i < W; ++i) vk[i] += Gj[i] + Gj[i];
+  for (Index k = 0; k < blocks; ++k) {
+    const Index plane = k / per_plane, b = plane / C, c = plane % C;
+    const Index y0 = (k % per_plane) * kSsimBackwardBlock, y1 = std::min(H, y0 + kSsimBackwardBlock);
+    A* const v = ws.rows.data() + static_cast<std::size_t>(thread_index()) * row_len;
+    A* const m = v + 5 * W;
+    A* const ring = v + 10 * W;  // G row j in slot j % 3: G_mx, G_my, G_mxx (= G_myy), G_mxy, W each
+    A* const g = v + 22 * W;
+    // 1. dL/d(box means) of row j, with the 1/9 of the mean folded in, into its ring slot.
+    const auto g_row = [&](Index j) {
+      const Index r0 = reflect_index(j - 1, H), r2 = reflect_index(j + 1, H);
+      const T *x0 = &x(b, c, r0, 0), *x1 = &x(b, c, j, 0), *x2 = &x(b, c, r2, 0);
+      const T *q0 = &y(b, c, r0, 0), *q1 = &y(b, c, j, 0), *q2 = &y(b, c, r2, 0);
+      if (unit)
+        ssim_box_means_rows<true>(x0, x1, x2, q0, q1, q2, 1, 1, W, v, m);
+      else
+        ssim_box_means_rows<false>(x0, x1, x2, q0, q1, q2, sx, sy, W, v, m);
+      A* const G = ring + (j % 3) * 4 * W;
+      // SSIM (as the forward computes it, bit for bit) and 1 / (d1 d2) into G_mx's and G_my's slots
+      INSTA_DM_OMP(simd)
+      for (Index i = 0; i < W; ++i) {
+        const SsimTerms<A> t(m[i], m[W + i], m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+        const A d = t.d1 * t.d2;
+        G[i] = (t.n1 * t.n2) / d;  // t.value()
+        G[W + i] = A(1) / d;
       }
-      detail::adjoint_tap3_row(vk, a + k * W, W);
-    }
-    const T* xr = &x(b, c, row, 0);
-    const T* yr = &y(b, c, row, 0);
-    const Index sx = x.stride(3), sy = y.stride(3);
-    const A* A_mx = a;
-    const A* A_my = a + W;
-    const A* A_v = a + 2 * W;
-    const A* A_xy = a + 3 * W;
-    T* gx = grad_x.defined() ? &grad_x(b, c, row, 0) : nullptr;
-    T* gy = grad_y.defined() ? &grad_y(b, c, row, 0) : nullptr;
-    const Index sgx = grad_x.defined() ? grad_x.stride(3) : 0, sgy = grad_y.defined() ? grad_y.stride(3) : 0;
-    for (Index i = 0; i < W; ++i) {
-      const T xv = xr[i * sx], yv = yr[i * sy];
-      const PointwiseGrad<T> e = pointwise(b, c, row, i, xv, yv);
-      const A xa = A(xv), ya = A(yv);
-      if (gx) gx[i * sgx] = static_cast<T>(A_mx[i] + A(2) * xa * A_v[i] + ya * A_xy[i] + A(e.dx));
-      if (gy) gy[i * sgy] = static_cast<T>(A_my[i] + A(2) * ya * A_v[i] + xa * A_xy[i] + A(e.dy));
+      const bool own = j >= y0 && j < y1;  // the halo rows' SSIM values are the neighbour block's to write
+      T* so = own && ssim_out.defined() ? &ssim_out(b, c, j, 0) : nullptr;
+      const Index sso = ssim_out.defined() ? ssim_out.stride(3) : 0;
+      for (Index i = 0; i < W; ++i) {
+        const T value_t = static_cast<T>(G[i]);
+        if (so) so[i * sso] = value_t;
+        g[i] = A(upstream(b, c, j, i, value_t)) * ninth;
+      }
+      INSTA_DM_OMP(simd)
+      for (Index i = 0; i < W; ++i) {
+        const A mx = m[i], my = m[W + i];
+        const SsimTerms<A> t(mx, my, m[2 * W + i], m[3 * W + i], m[4 * W + i], c1, c2);
+        const A value = G[i], invD = G[W + i];
+        const A inv1 = t.d2 * invD, inv2 = t.d1 * invD;
+        const A gi = g[i], gs = gi * value;
+        const A a1 = gi * t.n2 * invD, a2 = gi * t.n1 * invD, b1 = -gs * inv1, b2 = -gs * inv2;
+        G[i] = A(2) * my * (a1 - a2) + A(2) * mx * (b1 - b2);
+        G[W + i] = A(2) * mx * (a1 - a2) + A(2) * my * (b1 - b2);
+        G[2 * W + i] = b2;
+        G[3 * W + i] = A(2) * a2;
+      }
+    };
+    if (y0 > 0) g_row(y0 - 1);
+    g_row(y0);
+    for (Index row = y0; row < y1; ++row) {
+      if (row + 1 < H) g_row(row + 1);
+      // 2. The adjoint box filter of the G rows (columns, then rows), combined with x and y.
+      const AdjointRows adj(row, H);
+      const bool plain = adj.count == 3 && adj.weight[0] == 1 && adj.weight[1] == 1 && adj.weight[2] == 1;
+      for (int q = 0; q < 4; ++q) {
+        A* vk = v + q * W;
+        if (plain) {  // the sum below in one pass: (G[row-1] + G[row]) + G[row+1]
+          const A* G0 = ring + (adj.rows[0] % 3) * 4 * W + q * W;
+          const A* G1 = ring + (adj.rows[1] % 3) * 4 * W + q * W;
+          const A* G2 = ring + (adj.rows[2] % 3) * 4 * W + q * W;
+          INSTA_DM_OMP(simd)
+          for (Index i = 0; i < W; ++i) vk[i] = (G0[i] + G1[i]) + G2[i];
+          continue;
+        }
+        for (int j = 0; j < adj.count; ++j) {
+          const A* Gj = ring + (adj.rows[j] % 3) * 4 * W + q * W;
+          if (j == 0 && adj.weight[j] == 1) {
+            INSTA_DM_OMP(simd)
+            for (Index i = 0; i < W; ++i) vk[i] = Gj[i];
+          } else if (j == 0) {
+            INSTA_DM_OMP(simd)
+            for (Index i = 0; i < W; ++i) vk[i] = Gj[i] + Gj[i];
+          } else if (adj.weight[j] == 1) {
+            INSTA_DM_OMP(simd)
+            for (Index i = 0; i < W; ++i) vk[i] += Gj[i];
+          } else {
+            INSTA_DM_OMP(simd)
+            for (Index i = 0; i < W; ++i) vk[i] += Gj[i] + Gj[i];
+          }
+        }
+      }
+      // The pointwise term into g (dx) and m (dy); then, along the row, the adjoint 3-tap sums of
+      // the four column sums (adjoint_tap3_row's arithmetic: inline in the interior [2, W - 2))
+      // combined with x and y into the gradients.
+      const T* xr = &x(b, c, row, 0);
+      const T* yr = &y(b, c, row, 0);
+      for (Index i = 0; i < W; ++i) {
+        const PointwiseGrad<T> e = pointwise(b, c, row, i, xr[i * sx], yr[i * sy]);
+        g[i] = A(e.dx);
+        m[i] = A(e.dy);
+      }
+      T* gx = grad_x.defined() ? &grad_x(b, c, row, 0) : nullptr;
+      T* gy = grad_y.defined() ? &grad_y(b, c, row, 0) : nullptr;
+      const Index sgx = grad_x.defined() ? grad_x.stride(3) : 0, sgy = grad_y.defined() ? grad_y.stride(3) : 0;
+      const A *V_mx = v, *V_my = v + W, *V_v = v + 2 * W, *V_xy = v + 3 * W;
+      const auto edge = [&](Index i) {  // a column outside the interior
+        const auto tap = [i, W](const A* in) { return adjoint_tap3<A>([in](Index j) { return in[j]; }, i, W); };
+        const A a_mx = tap(V_mx), a_my = tap(V_my), a_v = tap(V_v), a_xy = tap(V_xy);
+        const A xa = A(xr[i * sx]), ya = A(yr[i * sy]);
+        if (gx) gx[i * sgx] = static_cast<T>(a_mx + A(2) * xa * a_v + ya * a_xy + g[i]);
+        if (gy) gy[i * sgy] = static_cast<T>(a_my + A(2) * ya * a_v + xa * a_xy + m[i]);
+      };
+      const Index i0 = std::min<Index>(2, W), i1 = std::max<Index>(i0, W - 2);
+      for (Index i = 0; i < i0; ++i) edge(i);
+      for (Index i = i1; i < W; ++i) edge(i);
+      if (unit && (!gx || sgx == 1) && (!gy || sgy == 1)) {
+        if (gx) {
+          INSTA_DM_OMP(simd)
+          for (Index i = i0; i < i1; ++i) {
+            const A a_mx = V_mx[i - 1] + V_mx[i] + V_mx[i + 1], a_v = V_v[i - 1] + V_v[i] + V_v[i + 1];
+            const A a_xy = V_xy[i - 1] + V_xy[i] + V_xy[i + 1];
+            gx[i] = static_cast<T>(a_mx + A(2) * A(xr[i]) * a_v + A(yr[i]) * a_xy + g[i]);
+          }
+        }
+        if (gy) {
+          INSTA_DM_OMP(simd)
+          for (Index i = i0; i < i1; ++i) {
+            const A a_my = V_my[i - 1] + V_my[i] + V_my[i + 1], a_v = V_v[i - 1] + V_v[i] + V_v[i + 1];
+            const A a_xy = V_xy[i - 1] + V_xy[i] + V_xy[i + 1];
+            gy[i] = static_cast<T>(a_my + A(2) * A(yr[i]) * a_v + A(xr[i]) * a_xy + m[i]);
+          }
+        }
+      } else {
+        for (Index i = i0; i < i1; ++i) {
+          const A a_mx = V_mx[i - 1] + V_mx[i] + V_mx[i + 1], a_my = V_my[i - 1] + V_my[i] + V_my[i + 1];
+          const A a_v = V_v[i - 1] + V_v[i] + V_v[i + 1], a_xy = V_xy[i - 1] + V_xy[i] + V_xy[i + 1];
+          const A xa = A(xr[i * sx]), ya = A(yr[i * sy]);
+          if (gx) gx[i * sgx] = static_cast<T>(a_mx + A(2) * xa * a_v + ya * a_xy + g[i]);
+          if (gy) gy[i * sgy] = static_cast<T>(a_my + A(2) * ya * a_v + xa * a_xy + m[i]);
+        }
+      }
     }
   }
 }
@@ -364,3 +481,5 @@ void ssim_backward(const TensorView<const T, 4>& x, const TensorView<const T, 4>
 }
 
 }  // namespace insta_dm
+
+INSTA_DM_SIMD_WARNINGS_ON

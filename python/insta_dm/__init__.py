@@ -62,6 +62,7 @@ from ._insta_dm import (  # noqa: F401
     set_num_threads,
     smoothness_loss,
     smoothness_loss_backward,
+    smoothness_loss_and_backward,
     ssim,
     ssim_backward,
     translation_prior_loss,

@@ -279,16 +279,18 @@ class SmoothnessLoss(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, depth, image, options):
-        ctx.save_for_backward(depth, image)
-        ctx.options = options
-        return _scalar(_m.smoothness_loss(_np(depth), _np(image), options=options), depth)
+        if not ctx.needs_input_grad[0]:
+            return _scalar(_m.smoothness_loss(_np(depth), _np(image), options=options), depth)
+        # The loss and dL_s/dD (for dL = 1) in one pass; backward scales it by the upstream gradient.
+        loss, grad = _m.smoothness_loss_and_backward(_np(depth), _np(image), 1.0, options=options)
+        ctx.grad = _t(grad)
+        return _scalar(loss, depth)
 
     @staticmethod
     def backward(ctx, g):
-        depth, image = ctx.saved_tensors
         if not ctx.needs_input_grad[0]:
             return None, None, None
-        return _t(_m.smoothness_loss_backward(_np(depth), _np(image), float(g), options=ctx.options)), None, None
+        return (ctx.grad if float(g) == 1.0 else ctx.grad * g), None, None
 
 
 class TranslationPriorLoss(torch.autograd.Function):

@@ -200,6 +200,20 @@ py::array smoothness_loss_backward_py(py::object depth, py::object image, double
   });
 }
 
+py::tuple smoothness_loss_and_backward_py(py::object depth, py::object image, double grad_loss,
+                                          const std::string& preset, py::object options, py::kwargs kw) {
+  constexpr const char* fn = "smoothness_loss_and_backward";
+  const Options opt = make_options(fn, preset, options, kw);
+  const Arrays arrays(fn, In<4>{"depth", depth, kB1HW}, In<4>{"image", image, kBCHW});
+  return arrays.call([&](auto tag, const auto& D, const auto& I) {
+    using T = decltype(tag);
+    Output<T, 4> g(D.shape());
+    const double loss =
+        released([&] { return smoothness_loss_and_backward<T>(D, I, T(grad_loss), g.view, loss_workspace<T>(), opt); });
+    return py::make_tuple(loss, py::array(g.array));
+  });
+}
+
 // ---------------------------------------------------------------------------------------------
 // L_t (eq. 22)
 
@@ -335,6 +349,9 @@ void bind_losses(py::module_& m) {
         "options"_a = py::none(), "L_s of eq. 21 (option smoothness='paper'|'reference').");
   m.def("smoothness_loss_backward", &smoothness_loss_backward_py, "depth"_a, "image"_a, "grad_loss"_a = 1.0,
         py::kw_only(), "preset"_a = "paper", "options"_a = py::none(), "-> grad_depth.");
+  m.def("smoothness_loss_and_backward", &smoothness_loss_and_backward_py, "depth"_a, "image"_a, "grad_loss"_a = 1.0,
+        py::kw_only(), "preset"_a = "paper", "options"_a = py::none(),
+        "smoothness_loss and smoothness_loss_backward in one pass -> (loss, grad_depth).");
   m.def("translation_prior_loss", &translation_prior_loss_py, "translation"_a, "target_depth"_a, "target_masks"_a,
         "warped_depth"_a, "warped_masks"_a, "K"_a, py::kw_only(), "details"_a = false, "preset"_a = "paper",
         "options"_a = py::none(),

@@ -42,6 +42,7 @@ struct LossWorkspace {
   std::vector<T> rows;       // per OpenMP thread: one row of W values
   std::vector<double> row_sums;
   std::vector<double> totals;
+  std::vector<double> row_terms;  // per OpenMP thread: one row of per-pixel terms (lane_sum)
 };
 
 namespace detail {
@@ -114,6 +115,17 @@ void reserve_rows(LossWorkspace<T>& ws, Index W) {
 template <class T>
 T* thread_row(LossWorkspace<T>& ws, Index W) {
   return ws.rows.data() + static_cast<std::size_t>(thread_index()) * static_cast<std::size_t>(W);
+}
+
+/// sum of t[0, n) in double, in a fixed order whatever the loop's vectorisation: 8 partial sums
+/// (t[k], t[k + 8], ... in order), then added in order. Bitwise the same on every path.
+inline double lane_sum(const double* t, Index n) {
+  double s[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  Index j = 0;
+  for (; j + 8 <= n; j += 8)
+    for (int k = 0; k < 8; ++k) s[k] += t[j + k];
+  for (int k = 0; j < n; ++j, ++k) s[k] += t[j];
+  return ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
 }
 
 /// x / sum(M) with the empty-mask fallback of every masked mean: 0 when sum(M) <= 0 (or NaN). The

@@ -10,11 +10,14 @@
 #include <type_traits>
 
 #include "../detail/check.hpp"
+#include "../detail/vector_math.hpp"
 #include "../options.hpp"
 #include "../parallel.hpp"
 #include "../ssim.hpp"
 #include "../tensor.hpp"
 #include "common.hpp"
+
+INSTA_DM_SIMD_WARNINGS_OFF
 
 namespace insta_dm {
 
@@ -33,14 +36,13 @@ void check_gamma(const char* fn, const Options& opt) {
   }
 }
 
-/// pe of row y of image b into pe[0, W): the channel mean of the photometric error, given the SSIM
-/// map S. Channels outer, pixels inner (contiguous rows vectorise).
-template <class T>
-void photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih, const TensorView<T, 4>& S,
-                     Index b, Index y, PhotometricForm form, T gamma, T* pe) {
+template <bool Unit, class T>
+INSTA_DM_ALWAYS_INLINE void photometric_row_strided(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih,
+                                                    const TensorView<T, 4>& S, Index b, Index y, PhotometricForm form,
+                                                    T gamma, T* pe) {
   using std::abs;
   const Index C = I.size(1), W = I.size(3);
-  const Index si = I.stride(3), sh = Ih.stride(3), ss = S.stride(3);
+  const Index si = Unit ? 1 : I.stride(3), sh = Unit ? 1 : Ih.stride(3), ss = Unit ? 1 : S.stride(3);
   for (Index x = 0; x < W; ++x) pe[x] = T(0);
   for (Index c = 0; c < C; ++c) {
     const T* i = &I(b, c, y, 0);
@@ -48,16 +50,30 @@ void photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 
     const T* s = &S(b, c, y, 0);
     if (form == PhotometricForm::paper) {
       const T wl = T(1) - gamma;
+      INSTA_DM_OMP(simd)
       for (Index x = 0; x < W; ++x) pe[x] += wl * abs(i[x * si] - h[x * sh]) + gamma * (T(1) - s[x * ss]);
     } else {
       const T ws = T(kReferenceSsimWeight), wl = T(kReferenceL1Weight);
+      INSTA_DM_OMP(simd)
       for (Index x = 0; x < W; ++x) {
         const T dssim = std::min(std::max((T(1) - s[x * ss]) / T(2), T(0)), T(1));
         pe[x] += ws * dssim + wl * std::min(abs(i[x * si] - h[x * sh]), T(1));
       }
     }
   }
+  INSTA_DM_OMP(simd)
   for (Index x = 0; x < W; ++x) pe[x] /= T(C);
+}
+
+/// pe of row y of image b into pe[0, W): the channel mean of the photometric error, given the SSIM
+/// map S. Channels outer, pixels inner (contiguous rows vectorise; the same arithmetic otherwise).
+template <class T>
+void photometric_row(const TensorView<const T, 4>& I, const TensorView<const T, 4>& Ih, const TensorView<T, 4>& S,
+                     Index b, Index y, PhotometricForm form, T gamma, T* pe) {
+  if (I.stride(3) == 1 && Ih.stride(3) == 1 && S.stride(3) == 1)
+    photometric_row_strided<true>(I, Ih, S, b, y, form, gamma, pe);
+  else
+    photometric_row_strided<false>(I, Ih, S, b, y, form, gamma, pe);
 }
 
 /// f(b, y, pe) for every row y of every image b, in parallel over the rows, with pe the row's
@@ -193,20 +209,24 @@ TensorView<const T, 4> reconstruction_support(const TensorView<const T, 4>& vali
   if (!uses_window_support(opt)) return {};
   const Index B = valid.size(0), H = valid.size(2), W = valid.size(3);
   const TensorView<T, 4> E = workspace_view(ws.support, B, 1, H, W);
+  // Per row: h(y, x) = 1 when M > 0 on the (in-image) columns x-1..x+1 of row y; then E = the
+  // product of h over the rows y-1..y+1 (in the image). In a per-thread row buffer.
+  const Index len = W;
+  reserve_rows(ws, len);
   INSTA_DM_OMP(parallel for schedule(static))
   for (Index row = 0; row < B * H; ++row) {
     const Index b = row / H, y = row % H;
     const Index y0 = std::max<Index>(y - 1, 0), y1 = std::min<Index>(y + 1, H - 1);
-    for (Index x = 0; x < W; ++x) {
-      const Index x0 = std::max<Index>(x - 1, 0), x1 = std::min<Index>(x + 1, W - 1);
-      bool all = true;
-      for (Index v = y0; v <= y1 && all; ++v)
-        for (Index u = x0; u <= x1; ++u)
-          if (!(valid(b, 0, v, u) > T(0))) {
-            all = false;
-            break;
-          }
-      E(b, 0, y, x) = all ? T(1) : T(0);
+    T* h = thread_row(ws, len);
+    T* e = &E(b, 0, y, 0);
+    for (Index x = 0; x < W; ++x) e[x] = T(1);
+    for (Index v = y0; v <= y1; ++v) {
+      for (Index x = 0; x < W; ++x) h[x] = valid(b, 0, v, x) > T(0) ? T(1) : T(0);
+      e[0] *= h[0];
+      if (W > 1) e[0] *= h[1];
+      INSTA_DM_OMP(simd)
+      for (Index x = 1; x < W - 1; ++x) e[x] *= h[x - 1] * h[x] * h[x + 1];
+      if (W > 1) e[W - 1] *= h[W - 2] * h[W - 1];
     }
   }
   return TensorView<const T, 4>(E.data(), E.shape());
@@ -295,3 +315,5 @@ void reconstruction_loss_backward(const ReconstructionInputs<T>& in, T grad_loss
 }
 
 }  // namespace insta_dm
+
+INSTA_DM_SIMD_WARNINGS_ON
