@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstring>
 #include <functional>
+#include <limits>
 #include <type_traits>
 #include <vector>
 
@@ -139,7 +140,7 @@ TEST_CASE("smoothness_loss_and_backward: bitwise the values of smoothness_loss a
   check(Df, If);
 }
 
-TEST_CASE("smoothness kernels: strided views and 1 or 2 threads give bitwise the same results", "[losses][smoothness][parallel]") {
+TEST_CASE("smoothness kernels: strided views and 1, 2 or 3 threads give bitwise the same results", "[losses][smoothness][parallel]") {
   const int before = max_threads();
   const Index B = 2, C = 3, H = 37, W = 29;  // 74 rows: five row blocks
   const auto D = random_tensor<float>({B, 1, H, W}, 831, 2, 6);
@@ -158,9 +159,10 @@ TEST_CASE("smoothness kernels: strided views and 1 or 2 threads give bitwise the
   for (const Options& opt : {Options::paper(), Options::reference()}) {
     std::vector<double> losses;
     std::vector<std::vector<float>> grads;
-    for (int threads : {1, 2}) {
+    for (int threads : {1, 2, 3}) {
       set_num_threads(threads);
-      LossWorkspace<float> ws;
+      LossWorkspace<float> ws;  // NaN-filled: a row a block did not compute itself would show
+      ws.rows.assign(std::size_t((6 * W + 1) * threads), std::numeric_limits<float>::quiet_NaN());
       Tensor<float, 4> g({B, 1, H, W});
       losses.push_back(smoothness_loss_and_backward<float>(D.cview(), I.cview(), 1.f, g.view(), ws, opt));
       grads.push_back(g.storage());
@@ -211,33 +213,39 @@ TEST_CASE("ssim_backward across row blocks: central differences, strides and thr
         CHECK(gx(0, c, row, col) == Approx(central(xm(0, c, row, col), f, 1e-6)).epsilon(1e-6).margin(1e-9));
         CHECK(gy(0, c, row, col) == Approx(central(ym(0, c, row, col), f, 1e-6)).epsilon(1e-6).margin(1e-9));
       }
-  // float: 1 and 2 threads, contiguous and column-strided views, bitwise equal
+  // float, one plane (so that with 2 or 3 threads a thread starts inside the plane, where the ring
+  // holds nothing of its own yet): 1, 2 and 3 threads, fresh and NaN-filled workspaces, contiguous
+  // and column-strided views, bitwise equal
   const int before = max_threads();
-  Tensor<float, 4> xf({B, C, H, W}), yf({B, C, H, W}), gf({B, C, H, W});
-  for (Index i = 0; i < x.numel(); ++i) {
-    xf.data()[i] = float(x.data()[i]);
-    yf.data()[i] = float(y.data()[i]);
-    gf.data()[i] = float(g.data()[i]);
-  }
-  std::vector<float> xbig(std::size_t(2 * x.numel()));
-  const TensorView<float, 4> xs(xbig.data(), {B, C, H, W}, {C * H * W * 2, H * W * 2, W * 2, 2});
-  for (Index c = 0; c < C; ++c)
-    for (Index r = 0; r < H; ++r)
-      for (Index q = 0; q < W; ++q) xs(0, c, r, q) = xf(0, c, r, q);
+  Tensor<float, 4> xf({1, 1, H, W}), yf({1, 1, H, W}), gf({1, 1, H, W});
+  for (Index r = 0; r < H; ++r)
+    for (Index q = 0; q < W; ++q) {
+      xf(0, 0, r, q) = float(x(0, 1, r, q));
+      yf(0, 0, r, q) = float(y(0, 1, r, q));
+      gf(0, 0, r, q) = float(g(0, 1, r, q));
+    }
+  std::vector<float> xbig(std::size_t(2 * H * W));
+  const TensorView<float, 4> xs(xbig.data(), {1, 1, H, W}, {H * W * 2, H * W * 2, W * 2, 2});
+  for (Index r = 0; r < H; ++r)
+    for (Index q = 0; q < W; ++q) xs(0, 0, r, q) = xf(0, 0, r, q);
   std::vector<std::vector<float>> results;
-  for (int threads : {1, 2}) {
+  for (int threads : {1, 2, 3}) {
     set_num_threads(threads);
-    SsimWorkspace<float> wsf;
-    Tensor<float, 4> a({B, C, H, W}), b({B, C, H, W});
-    ssim_backward<float>(xf.cview(), yf.cview(), gf.cview(), a.view(), b.view(), wsf);
-    results.push_back(a.storage());
-    results.push_back(b.storage());
-    ssim_backward<float>(xs, yf.cview(), gf.cview(), a.view(), b.view(), wsf);
-    results.push_back(a.storage());
-    results.push_back(b.storage());
+    for (bool poisoned : {false, true}) {
+      SsimWorkspace<float> wsf;
+      if (poisoned) wsf.rows.assign(std::size_t(100 * W * threads), std::numeric_limits<double>::quiet_NaN());
+      Tensor<float, 4> a({1, 1, H, W}), b({1, 1, H, W});
+      ssim_backward<float>(xf.cview(), yf.cview(), gf.cview(), a.view(), b.view(), wsf);
+      results.push_back(a.storage());
+      results.push_back(b.storage());
+      ssim_backward<float>(xs, yf.cview(), gf.cview(), a.view(), b.view(), wsf);
+      results.push_back(a.storage());
+      results.push_back(b.storage());
+    }
   }
   set_num_threads(before);
   for (std::size_t k = 0; k < results.size(); k += 2) {
+    INFO("result " << k / 2);
     CHECK(same_bits(results[k], results[0]));
     CHECK(same_bits(results[k + 1], results[1]));
   }

@@ -34,9 +34,10 @@
 // wider.
 //
 // Cost: the forward is one pass (a 3-row vertical sum into a row buffer, then a 3-tap horizontal
-// sum); the backward is two passes through four gradient maps kept in the workspace. Every pixel
-// is computed by the same sequence of operations whatever the thread count, so results are
-// bitwise independent of it.
+// sum); the backward runs over blocks of rows of each plane, keeping the four G rows of rows
+// row - 1, row, row + 1 in a ring (each block recomputes the G rows just outside it), so that no
+// G map of the batch is stored. Every pixel is computed by the same sequence of operations whatever
+// the thread count and the strides, so results are bitwise independent of them.
 #pragma once
 
 #include <algorithm>

@@ -38,8 +38,8 @@ struct LossWorkspace {
   std::vector<T> ssim_map;   // (B, C, H, W)
   std::vector<T> pixel;      // (B, 1, H, W)
   std::vector<T> support;    // (B, 1, H, W): E of reconstruction_loss
-  std::vector<T> edge;       // 2 x (B, 1, H, W): the edge weights of L_s
-  std::vector<T> rows;       // per OpenMP thread: one row of W values
+  std::vector<T> edge;       // unused since L_s carries its edge weights in `rows` (kept for callers)
+  std::vector<T> rows;       // per OpenMP thread: a few rows of W values (reserve_rows)
   std::vector<double> row_sums;
   std::vector<double> totals;
   std::vector<double> row_terms;  // per OpenMP thread: one row of per-pixel terms (lane_sum)
