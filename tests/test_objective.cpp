@@ -129,6 +129,45 @@ TEST_CASE("objective with the reference's weights and loss forms", "[objective][
   check_objective_gradients(opt, true);
 }
 
+TEST_CASE("objective with L_g on the background only: every gradient by finite differences",
+          "[objective][derivative]") {
+  Options opt = Options::paper();
+  opt.geometric_support = GeometricSupport::background;
+  opt.translation_prior_constant = false;
+  opt.height_detach_mean_depth = false;
+  check_objective_gradients(opt, true);
+}
+
+TEST_CASE("objective: GeometricSupport::background counts L_g over M^ M^0, the rest unchanged", "[objective]") {
+  const Pair p(81);
+  Options all = Options::paper();
+  Options bg = all;
+  bg.geometric_support = GeometricSupport::background;
+  Objective<double> fa(all), fb(bg);
+  const ObjectiveTerms ta = evaluate(fa, p, 1.6), tb = evaluate(fb, p, 1.6);
+  // eq. 20 over the pixels that are background in both frames (eq. 5) and valid (eq. 14)
+  LossWorkspace<double> ws;
+  double expected = 0;
+  for (int d = 0; d < 2; ++d) {
+    const auto& S = fb.synthesis().direction(d);
+    Tensor<double, 4> m(S.valid_mask.shape());
+    Index dropped = 0;
+    for (Index i = 0; i < m.numel(); ++i) {
+      m.data()[i] = S.valid_mask.data()[i] * S.background.data()[i];
+      dropped += S.valid_mask.data()[i] > 0 && S.background.data()[i] == 0;
+    }
+    CHECK(dropped > 0);  // the instances cover valid pixels: the two supports differ
+    expected += geometric_consistency_loss<double>(S.inconsistency.cview(), m.cview(), ws) / 2;
+  }
+  CHECK(tb.geometric == Approx(expected).epsilon(1e-12));
+  CHECK(tb.geometric != Approx(ta.geometric).epsilon(1e-6));
+  // V (eq. 18) keeps D^diff on every pixel: the other terms are the same
+  CHECK(tb.reconstruction == Approx(ta.reconstruction).epsilon(1e-14));
+  CHECK(tb.smoothness == Approx(ta.smoothness).epsilon(1e-14));
+  CHECK(tb.translation == Approx(ta.translation).epsilon(1e-14));
+  CHECK(tb.height == Approx(ta.height).epsilon(1e-14));
+}
+
 TEST_CASE("objective rejects object poses of the wrong shape", "[objective][errors]") {
   Pair p(82);
   Objective<double> f;

@@ -18,6 +18,7 @@ TEST_CASE("the mode enums of Options are those of modes.hpp", "[options]") {
   STATIC_REQUIRE(std::is_same<decltype(Options::object_motion), ObjectMotion>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::photometric), PhotometricForm>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::reconstruction_support), ReconstructionSupport>::value);
+  STATIC_REQUIRE(std::is_same<decltype(Options::geometric_support), GeometricSupport>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::smoothness), SmoothnessForm>::value);
   STATIC_REQUIRE(std::is_same<decltype(Options::pixel_height), PixelHeight>::value);
   CHECK(Options::from(Preset::reference).padding == Padding::zeros);
@@ -36,6 +37,7 @@ TEST_CASE("paper preset is the default and follows the paper", "[options][conven
   CHECK(p.ssim_gamma == 0.8);
   CHECK(p.smoothness == SmoothnessForm::paper);
   CHECK(p.reconstruction_support == ReconstructionSupport::window);
+  CHECK(p.geometric_support == GeometricSupport::all);
   CHECK(p.pixel_height == PixelHeight::rows_spanned);
   CHECK(p.min_depth == 1e-3);
   CHECK(p.weights.reconstruction == 1.0);
@@ -60,6 +62,7 @@ TEST_CASE("reference preset reproduces the released code's choices", "[options][
   CHECK(r.photometric == PhotometricForm::reference);
   CHECK(r.smoothness == SmoothnessForm::reference);
   CHECK(r.reconstruction_support == ReconstructionSupport::pixel);
+  CHECK(r.geometric_support == GeometricSupport::all);  // an extension: both presets leave it off
   CHECK(r.pixel_height == PixelHeight::max_minus_min);
   CHECK(r.weights.reconstruction == 2.0);
   CHECK(r.weights.geometric == 1.0);

@@ -39,7 +39,7 @@ struct Cli {
   std::string size;
   std::string preset = "recommended";
   std::string variant = "full";
-  std::string smoothness, photometric, reconstruction_support, background_validity;
+  std::string smoothness, photometric, reconstruction_support, background_validity, geometric_support;
   std::vector<double> weights;
   int upsample = 0;
   double ssim_gamma = -1;
@@ -107,6 +107,9 @@ void add_train_options(CLI::App* app, Cli& c) {
   app->add_option("--reconstruction-support", c.reconstruction_support,
                   "pixels L_r counts: window (whole SSIM window valid; paper preset) or pixel (reference)")
       ->check(CLI::IsMember({"window", "pixel"}));
+  app->add_option("--geometric-support", c.geometric_support,
+                  "pixels L_g counts: all (eq. 20; both presets) or background (M^ M^0, not in the paper)")
+      ->check(CLI::IsMember({"all", "background"}));
   app->add_option("--background-validity", c.background_validity,
                   "M^'s background term: in_view (view-exiting pixels invalid; default) or mask (eq. 14 as printed)")
       ->check(CLI::IsMember({"in_view", "mask"}));
@@ -180,6 +183,9 @@ void finish_train_config(Cli& c) {
   if (!c.reconstruction_support.empty())
     t.options.reconstruction_support =
         c.reconstruction_support == "pixel" ? ReconstructionSupport::pixel : ReconstructionSupport::window;
+  if (!c.geometric_support.empty())
+    t.options.geometric_support =
+        c.geometric_support == "background" ? GeometricSupport::background : GeometricSupport::all;
   if (!c.background_validity.empty())
     t.options.background_validity =
         c.background_validity == "mask" ? BackgroundValidity::mask : BackgroundValidity::in_view;

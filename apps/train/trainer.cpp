@@ -683,7 +683,8 @@ std::vector<std::pair<std::string, std::string>> options_fingerprint(const Train
      << int(o.splat_rounding) << " " << int(o.forward_image) << " " << o.detach_forward_warp << " "
      << int(o.mask_rounding) << " " << int(o.background_validity) << " " << int(o.object_motion) << " "
      << int(o.photometric) << " " << o.ssim_gamma << " " << int(o.reconstruction_support) << " " << int(o.smoothness)
-     << " " << o.height_detach_mean_depth << " " << int(o.pixel_height) << " " << o.translation_prior_constant;
+     << " " << o.height_detach_mean_depth << " " << int(o.pixel_height) << " " << o.translation_prior_constant << " "
+     << int(o.geometric_support);
   add("--preset and the objective's options", os.str());
   add("--resume", c.resume ? "yes" : "no");
   add("--time-limit", c.time_limit_s);

@@ -73,6 +73,15 @@ enum class ReconstructionSupport {
   pixel,   ///< reference: x counts when M^(x) > 0, whatever its SSIM window read
 };
 
+/// Which pixels of the valid mask M^ (eq. 14) L_g (eq. 20) counts. Not a difference of the released
+/// code: an extension, because on objects whose motion is under-estimated the normalised D^diff
+/// (eq. 15-16) falls as the object is placed farther (docs/experiments.md, "why L_g places objects
+/// far on this data").
+enum class GeometricSupport {
+  all,         ///< default (paper, both presets): every pixel of M^
+  background,  ///< only the background pixels, M^ M^0 (M^0 of eq. 5); V (eq. 18) is unchanged
+};
+
 /// Smoothness term L_s (eq. 21).
 enum class SmoothnessForm {
   paper,      ///< sum of squared edge-aware depth gradients

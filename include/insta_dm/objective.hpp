@@ -5,7 +5,7 @@
 //   L = lambda_r L_r + lambda_g L_g + lambda_s L_s + lambda_t L_t + lambda_h L_h      (eq. 1)
 // over the directions d (s -> t) of the SynthesisScheme and its F frames, every term a mean:
 //   L_r = mean_d L_r(I_t, I^_d, W_d, M^_d)      eq. 19; W_d = V_d (eq. 18), or M^_d without L_g
-//   L_g = mean_d L_g(D^diff_d, M^_d)            eq. 20
+//   L_g = mean_d L_g(D^diff_d, M^_d)            eq. 20 (M^_d M^0_d with GeometricSupport::background)
 //   L_s = mean_f L_s(D_f, I_f)                  eq. 21
 //   L_t = mean over the valid instances of every direction of |t(P^k_{t->s}) - t_p^k|_1   eq. 22
 //   L_h = mean over the valid instances of every frame                                      eq. 23
@@ -339,7 +339,7 @@ class Objective {
       if (flags_.geometric) {
         up.weight[d] = G.weight.cview();
         const auto& S = synthesis_.direction(static_cast<int>(d));
-        geometric_consistency_loss_backward<T>(S.inconsistency.cview(), S.valid_mask.cview(),
+        geometric_consistency_loss_backward<T>(S.inconsistency.cview(), geometric_mask(static_cast<int>(d)),
                                                T(w.geometric / double(D)) * grad_total, G.inconsistency.view(), ws_);
         up.inconsistency[d] = G.inconsistency.cview();
       }
@@ -429,8 +429,22 @@ class Objective {
  private:
   struct DirectionGrads {
     Tensor<T, 4> reconstruction, weight, inconsistency, target_depth, warped_depth_t, warped_image, warped_depth;
+    Tensor<T, 4> geometric_mask;
     Tensor<T, 3> translation, object_translation;
   };
+
+  /// The pixels L_g (eq. 20) counts in direction d (Options::geometric_support): M^, or M^ M^0.
+  TensorView<const T, 4> geometric_mask(int d) {
+    const auto& S = synthesis_.direction(d);
+    if (opt_.geometric_support == GeometricSupport::all) return S.valid_mask.cview();
+    Tensor<T, 4>& m = grads_[static_cast<std::size_t>(d)].geometric_mask;
+    detail::resize(m, S.valid_mask.shape());
+    const T* valid = S.valid_mask.data();
+    const T* background = S.background.data();
+    T* out = m.data();
+    for (Index i = 0; i < m.numel(); ++i) out[i] = valid[i] * background[i];
+    return m.cview();
+  }
 
   static double mask_sum(const TensorView<const T, 4>& m, Index b, Index k) {
     double s = 0;
@@ -472,7 +486,7 @@ class Objective {
       const auto& S = synthesis_.direction(static_cast<int>(d));
       t.reconstruction += reconstruction_loss<T>(reconstruction_inputs(static_cast<int>(d)), ws_, opt_) / double(D);
       if (flags_.geometric)
-        t.geometric += geometric_consistency_loss<T>(S.inconsistency.cview(), S.valid_mask.cview(), ws_) / double(D);
+        t.geometric += geometric_consistency_loss<T>(S.inconsistency.cview(), geometric_mask(static_cast<int>(d)), ws_) / double(D);
       if (N == 0) continue;
       auto& G = grads_[d];
       detail::resize(G.object_translation, {B, N, 3});

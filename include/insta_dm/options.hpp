@@ -37,6 +37,7 @@ struct Options {
   PhotometricForm photometric = PhotometricForm::paper;
   double ssim_gamma = 0.8;  ///< gamma of eq. 19 (paper form only)
   ReconstructionSupport reconstruction_support = ReconstructionSupport::window;  ///< L_r's pixels
+  GeometricSupport geometric_support = GeometricSupport::all;  ///< L_g's pixels
   SmoothnessForm smoothness = SmoothnessForm::paper;
   bool height_detach_mean_depth = true;  ///< L_h: 1/mean(D) treated as a constant (both do)
   PixelHeight pixel_height = PixelHeight::rows_spanned;  ///< L_h: h_k of an instance mask

@@ -31,6 +31,8 @@ const EnumEntry<BackgroundValidity> kBackgroundValidity[] = {{"in_view", Backgro
                                                              {"mask", BackgroundValidity::mask}};
 const EnumEntry<ReconstructionSupport> kReconstructionSupport[] = {{"window", ReconstructionSupport::window},
                                                                    {"pixel", ReconstructionSupport::pixel}};
+const EnumEntry<GeometricSupport> kGeometricSupport[] = {{"all", GeometricSupport::all},
+                                                         {"background", GeometricSupport::background}};
 const EnumEntry<SmoothnessForm> kSmoothness[] = {{"paper", SmoothnessForm::paper},
                                                  {"reference", SmoothnessForm::reference}};
 const EnumEntry<PixelHeight> kPixelHeight[] = {{"rows_spanned", PixelHeight::rows_spanned},
@@ -116,6 +118,8 @@ bool set_option(Options& opt, const std::string& key, py::handle v, const char* 
     opt.background_validity = enum_from(kBackgroundValidity, v, fn, k);
   } else if (key == "reconstruction_support") {
     opt.reconstruction_support = enum_from(kReconstructionSupport, v, fn, k);
+  } else if (key == "geometric_support") {
+    opt.geometric_support = enum_from(kGeometricSupport, v, fn, k);
   } else if (key == "smoothness") {
     opt.smoothness = enum_from(kSmoothness, v, fn, k);
   } else if (key == "height_detach_mean_depth") {
@@ -162,6 +166,7 @@ py::dict options_dict(const Options& o) {
                   "object_motion"_a = enum_name(kObjectMotion, o.object_motion),
                   "photometric"_a = enum_name(kPhotometric, o.photometric), "ssim_gamma"_a = o.ssim_gamma,
                   "reconstruction_support"_a = enum_name(kReconstructionSupport, o.reconstruction_support),
+                  "geometric_support"_a = enum_name(kGeometricSupport, o.geometric_support),
                   "background_validity"_a = enum_name(kBackgroundValidity, o.background_validity),
                   "smoothness"_a = enum_name(kSmoothness, o.smoothness),
                   "height_detach_mean_depth"_a = o.height_detach_mean_depth,

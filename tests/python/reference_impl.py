@@ -435,7 +435,9 @@ def objective(images, depths, masks, egos, objs, K, p_h, opt, eps=None, ambiguit
             images[src], depths[src], depths[tgt], bg, egos[tgt], fw["warped"], fw["depth"], wm, objs[d], K, opt)
         directions.append((src, fw, wm, coords))
         terms["reconstruction"] = terms["reconstruction"] + reconstruction_loss(images[tgt], rec, weight, valid, opt) / 2
-        terms["geometric"] = terms["geometric"] + geometric_consistency_loss(incons, valid) / 2
+        # L_g's pixels (Options::geometric_support): M^, or M^ M^0 (the background in both frames)
+        lg_mask = valid * bg if opt["geometric_support"] == "background" else valid
+        terms["geometric"] = terms["geometric"] + geometric_consistency_loss(incons, lg_mask) / 2
         terms["smoothness"] = terms["smoothness"] + smoothness_loss(depths[d], images[d], opt) / 2
         # L_t: t(P^k_{t->s}) against t_p = mean X_fw - mean X_t
         terms["translation"] = terms["translation"] + translation_prior_loss(

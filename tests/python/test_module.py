@@ -188,6 +188,7 @@ def test_options_and_presets():
     assert (paper["photometric"], ref["photometric"]) == ("paper", "reference")
     assert (paper["smoothness"], ref["smoothness"]) == ("paper", "reference")
     assert (paper["reconstruction_support"], ref["reconstruction_support"]) == ("window", "pixel")
+    assert (paper["geometric_support"], ref["geometric_support"]) == ("all", "all")  # an extension, not a difference
     assert (paper["background_validity"], ref["background_validity"]) == ("in_view", "in_view")
     assert (paper["pixel_height"], ref["pixel_height"]) == ("rows_spanned", "max_minus_min")
     assert ref["weights"] == {"reconstruction": 2.0, "geometric": 1.0, "smoothness": 0.1, "translation": 0.0,

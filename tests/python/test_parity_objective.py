@@ -57,11 +57,12 @@ def generic_scene(dtype, preset, opt, p_h, start):
 
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("preset", PRESETS)
-def test_objective(dtype, preset):
-    opt = options(preset)
+@pytest.mark.parametrize("support", ["all", "background"])
+def test_objective(dtype, preset, support):
+    opt = options(preset, geometric_support=support)
     p_h = 0.6
     s, (terms, total, leaves, _) = generic_scene(dtype, preset, opt, p_h, 70 + 100 * (preset == "reference"))
-    obj = insta_dm.Objective(preset=preset)
+    obj = insta_dm.Objective(preset=preset, geometric_support=support)
     obj.warp(*(np_(s[k]) for k in NAMES))
     assert obj.direction(0)["warped_image"].shape == s["image_1"].shape
     got = obj.evaluate(np_(s["object_pose_0"]), np_(s["object_pose_1"]), p_h)

@@ -74,11 +74,13 @@ expect_err("preset" "a bad --preset")
 
 # Single conventions: the reference's L_r support trains; a value that is not one is refused.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --reconstruction-support pixel --pose-lr-scale 3
-    --background-validity mask --pose-order both --no-eval --no-pictures
+    --background-validity mask --geometric-support background --pose-order both --no-eval --no-pictures
     --out ${WORK}/pixel)
 expect_file(${WORK}/pixel/log.csv)
 run(2 ${TRAIN} train ${common} --reconstruction-support nonsense --out ${WORK}/bad)
 expect_err("reconstruction-support" "a bad --reconstruction-support")
+run(2 ${TRAIN} train ${common} --geometric-support objects --out ${WORK}/bad)
+expect_err("geometric-support" "a bad --geometric-support")
 run(2 ${TRAIN} train ${common} --pose-order sideways --out ${WORK}/bad)
 expect_err("pose-order" "a bad --pose-order")
 run(2 ${TRAIN} train ${common} --eval-every -1 --out ${WORK}/bad)
