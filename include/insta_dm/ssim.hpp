@@ -429,7 +429,16 @@ void ssim_backward_impl(const TensorView<const T, 4>& x, const TensorView<const 
       const Index i0 = std::min<Index>(2, W), i1 = std::max<Index>(i0, W - 2);
       for (Index i = 0; i < i0; ++i) edge(i);
       for (Index i = i1; i < W; ++i) edge(i);
-      if (unit && (!gx || sgx == 1) && (!gy || sgy == 1)) {
+      if (unit && gx && gy && sgx == 1 && sgy == 1) {  // both in one pass (the shared sums once)
+        INSTA_DM_OMP(simd)
+        for (Index i = i0; i < i1; ++i) {
+          const A a_v = V_v[i - 1] + V_v[i] + V_v[i + 1], a_xy = V_xy[i - 1] + V_xy[i] + V_xy[i + 1];
+          const A a_mx = V_mx[i - 1] + V_mx[i] + V_mx[i + 1], a_my = V_my[i - 1] + V_my[i] + V_my[i + 1];
+          const A xa = A(xr[i]), ya = A(yr[i]);
+          gx[i] = static_cast<T>(a_mx + A(2) * xa * a_v + ya * a_xy + g[i]);
+          gy[i] = static_cast<T>(a_my + A(2) * ya * a_v + xa * a_xy + m[i]);
+        }
+      } else if (unit && (!gx || sgx == 1) && (!gy || sgy == 1)) {
         if (gx) {
           INSTA_DM_OMP(simd)
           for (Index i = i0; i < i1; ++i) {
