@@ -20,6 +20,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <vector>
 
 #include <Eigen/Core>
@@ -34,6 +35,8 @@
 #include "sampling.hpp"
 #include "se3.hpp"
 #include "tensor.hpp"
+
+INSTA_DM_SIMD_WARNINGS_OFF
 
 namespace insta_dm {
 
@@ -77,6 +80,7 @@ struct InverseWarpWorkspace {
   std::vector<double> row_sums;  // (B, H, 12): sum of dL/dP and of dL/dP (d p)^T per row
   std::vector<float> coords_f;   // (B, H, W, 2): p_s of every target pixel, for the scatter (float)
   std::vector<double> coords_d;  // the same for double
+  std::vector<std::int32_t> source_rows;  // (B, H, 2): the first and last source row each target row's stencils touch
 };
 
 namespace detail {
@@ -139,6 +143,160 @@ INSTA_DM_ALWAYS_INLINE T reprojection_backward(const Reprojection<T>& r, T gu, T
   return gP[0] * r.q(0) + gP[1] * r.q(1) + gP[2] * r.q(2);
 }
 
+constexpr Index kWarpChunk = 256;
+
+/// Per-row-chunk scratch of the inverse warps: p_s = (u, v), Z, and the interior stencils.
+template <class T>
+struct WarpChunk {
+  T u[kWarpChunk], v[kWarpChunk], z[kWarpChunk];
+  T wx[kWarpChunk], wy[kWarpChunk];             // x - x0, y - y0
+  T w[4][kWarpChunk];                           // BilinearStencil::weight
+  std::int32_t x0[kWarpChunk], y0[kWarpChunk];  // floor(u), floor(v); x0 = -1 where not interior
+};
+
+/// For the pixels j < n of a chunk: where all four taps lie inside (0 <= u < W-1, 0 <= v < H-1,
+/// false for NaN) bilinear_stencil takes its interior branch under either padding, with
+/// x0 = floor(u), wx = u - x0 (and likewise v) and the same weights: those are stored, the same
+/// values bit for bit. Elsewhere x0 = -1 (the rest is meaningless) and the caller takes the
+/// general stencil. Branch-free, so that it vectorises.
+template <class T>
+INSTA_DM_ALWAYS_INLINE void interior_stencils(WarpChunk<T>& k, Index n, Index H, Index W) {
+  const T umax = T(W - 1), vmax = T(H - 1);
+  INSTA_DM_OMP(simd)
+  for (Index j = 0; j < n; ++j) {
+    const T u = k.u[j], v = k.v[j];
+    const bool interior = (u >= T(0)) & (u < umax) & (v >= T(0)) & (v < vmax);  // no branches
+    const T uc = select(interior, u, T(0)), vc = select(interior, v, T(0));
+    const std::int32_t xi = static_cast<std::int32_t>(uc), yi = static_cast<std::int32_t>(vc);  // floor: uc, vc >= 0
+    const T wx = uc - T(xi), wy = vc - T(yi);
+    k.wx[j] = wx;
+    k.wy[j] = wy;
+    k.w[0][j] = (T(1) - wx) * (T(1) - wy);
+    k.w[1][j] = wx * (T(1) - wy);
+    k.w[2][j] = (T(1) - wx) * wy;
+    k.w[3][j] = wx * wy;
+    const std::int32_t m = -static_cast<std::int32_t>(interior);  // all ones where interior
+    k.x0[j] = (xi & m) | ~m;                                      // xi, or -1
+    k.y0[j] = yi;
+  }
+}
+
+/// The most planes one pass of interior_gather serves.
+constexpr Index kGatherPlanes = 8;
+
+/// BilinearStencil::sample of the interior pixels of a chunk for up to kGatherPlanes planes of
+/// equal strides (sy, sx) at once: dst[c][j * dst_stride[c]] = sum_i w_i planes[c][offset_i].
+/// Non-interior pixels are left alone.
+template <class T>
+INSTA_DM_ALWAYS_INLINE void interior_gather(const WarpChunk<T>& k, Index n, const T* const* planes, Index np,
+                                            Index sy, Index sx, T* const* dst, const Index* dst_stride) {
+  for (Index j = 0; j < n; ++j) {
+    if (k.x0[j] < 0) continue;
+    const Index o = Index(k.y0[j]) * sy + Index(k.x0[j]) * sx;
+    const T w0 = k.w[0][j], w1 = k.w[1][j], w2 = k.w[2][j], w3 = k.w[3][j];
+    for (Index c = 0; c < np; ++c) {
+      const T* p = planes[c] + o;
+      dst[c][j * dst_stride[c]] = w0 * p[0] + w1 * p[sx] + w2 * p[sy] + w3 * p[sy + sx];
+    }
+  }
+}
+
+/// For every interior pixel of a chunk, su[j] += g d sample / du and sv[j] += g d sample / dv of
+/// one plane (BilinearStencil::sample_dx, sample_dy; skipped where g = 0), g = grad[j * grad_stride].
+template <class T>
+INSTA_DM_ALWAYS_INLINE void interior_sample_gradient(const WarpChunk<T>& k, Index n, const T* plane, Index sy,
+                                                     Index sx, const T* grad, Index grad_stride, T* su, T* sv) {
+  for (Index j = 0; j < n; ++j) {
+    if (k.x0[j] < 0) continue;
+    const T g = grad[j * grad_stride], wx = k.wx[j], wy = k.wy[j];
+    const T* p = plane + (Index(k.y0[j]) * sy + Index(k.x0[j]) * sx);
+    const T p0 = p[0], p1 = p[sx], p2 = p[sy], p3 = p[sy + sx];
+    const T du = g * (-(T(1) - wy) * p0 + (T(1) - wy) * p1 + -wy * p2 + wy * p3);
+    const T dv = g * (-(T(1) - wx) * p0 + -wx * p1 + (T(1) - wx) * p2 + wx * p3);
+    su[j] += select(g == T(0), T(0), du);  // su is never -0, so + 0 keeps it bit for bit
+    sv[j] += select(g == T(0), T(0), dv);
+  }
+}
+
+/// Widens [lo, hi] to hold the source rows that the stencils at (u[j], v[j]), j < n, may touch
+/// (a superset: rows floor(v) and floor(v) + 1 clipped to the image; none where bilinear_stencil
+/// has no tap).
+template <class T>
+inline void touched_source_rows(const T* u, const T* v, Index n, Index H, Index W, Padding padding,
+                                std::int32_t& lo, std::int32_t& hi) {
+  for (Index j = 0; j < n; ++j) {
+    if (!(std::isfinite(u[j]) && std::isfinite(v[j]))) continue;
+    if (padding == Padding::zeros && !(u[j] > T(-1) && u[j] < T(W) && v[j] > T(-1) && v[j] < T(H))) continue;
+    const T vv = std::min(std::max(v[j], T(-1)), T(H));
+    const std::int32_t f = static_cast<std::int32_t>(std::floor(vv));
+    lo = std::min(lo, std::max(f, std::int32_t(0)));
+    hi = std::max(hi, std::min(f + 1, std::int32_t(H - 1)));
+  }
+}
+
+/// The image and ref-map gradient terms of batch item b that land in source rows [r0, r1): the
+/// adjoint of the sampling (BilinearStencil::scatter), target pixels in order, taps in order.
+template <class T>
+void scatter_band(const InverseWarpGradOutputs<T>& grad_out, const InverseWarpGradInputs<T>& grad_in, bool want_image,
+                  bool want_ref, const std::vector<T>& coords, const std::vector<std::int32_t>& source_rows, Index b,
+                  Index r0, Index r1, Index C, Index Cr, Index H, Index W, Padding padding) {
+  const T umax = T(W - 1), vmax = T(H - 1);
+  const Index gsy = want_image ? grad_in.image.stride(2) : 0, gsx = want_image ? grad_in.image.stride(3) : 0;
+  const Index rsy = want_ref ? grad_in.ref_map.stride(2) : 0, rsx = want_ref ? grad_in.ref_map.stride(3) : 0;
+  for (Index ty = 0; ty < H; ++ty) {
+    const std::int32_t lo = source_rows[static_cast<std::size_t>(2 * (b * H + ty))];
+    const std::int32_t hi = source_rows[static_cast<std::size_t>(2 * (b * H + ty) + 1)];
+    if (hi < r0 || lo >= r1) continue;  // also the empty span (lo > hi)
+    const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + ty) * W))];
+    for (Index x = 0; x < W; ++x) {
+      const T u = uv[2 * x], v = uv[2 * x + 1];
+      if (u >= T(0) && u < umax && v >= T(0) && v < vmax) {  // interior (interior_stencils)
+        const std::int32_t xi = static_cast<std::int32_t>(u), yi = static_cast<std::int32_t>(v);
+        if (yi + 1 < r0 || yi >= r1) continue;
+        const T wx = u - T(xi), wy = v - T(yi);
+        const T w0 = (T(1) - wx) * (T(1) - wy), w1 = wx * (T(1) - wy), w2 = (T(1) - wx) * wy, w3 = wx * wy;
+        const bool top = yi >= r0, bottom = yi + 1 < r1;
+        const auto put = [&](T* p, Index ty_, Index tx_, T g) {
+          if (g == T(0)) return;
+          if (top) {
+            p[0] += w0 * g;
+            p[tx_] += w1 * g;
+          }
+          if (bottom) {
+            p[ty_] += w2 * g;
+            p[ty_ + tx_] += w3 * g;
+          }
+        };
+        if (want_image) {
+          const Index o = yi * gsy + xi * gsx;
+          for (Index c = 0; c < C; ++c) put(&grad_in.image(b, c, 0, 0) + o, gsy, gsx, grad_out.warped(b, c, ty, x));
+        }
+        if (want_ref) {
+          const Index o = yi * rsy + xi * rsx;
+          for (Index c = 0; c < Cr; ++c)
+            put(&grad_in.ref_map(b, c, 0, 0) + o, rsy, rsx, grad_out.sampled_ref(b, c, ty, x));
+        }
+      } else {
+        // The general stencil; its rows come from the same function with strides (1, 0). Taps of
+        // weight 0 (outside under zeros padding, or on an edge) add nothing and are skipped.
+        const auto rows = bilinear_stencil(u, v, H, W, Index(1), Index(0), padding);
+        const auto put = [&](const TensorView<T, 4>& dst, const TensorView<const T, 4>& up, Index channels) {
+          const auto s = bilinear_stencil(u, v, H, W, dst.stride(2), dst.stride(3), padding);
+          for (Index c = 0; c < channels; ++c) {
+            const T g = up(b, c, ty, x);
+            if (g == T(0)) continue;
+            T* plane = &dst(b, c, 0, 0);
+            for (int i = 0; i < 4; ++i)
+              if (s.weight[i] != T(0) && rows.offset[i] >= r0 && rows.offset[i] < r1) plane[s.offset[i]] += s.weight[i] * g;
+          }
+        };
+        if (want_image) put(grad_in.image, grad_out.warped, C);
+        if (want_ref) put(grad_in.ref_map, grad_out.sampled_ref, Cr);
+      }
+    }
+  }
+}
+
 }  // namespace detail
 
 /// Inverse warp of a batch (eq. 2). Fills out.warped and whichever of out.valid,
@@ -166,31 +324,67 @@ void inverse_warp(const InverseWarpInputs<T>& in, const InverseWarpOutputs<T>& o
   for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
   const T min_depth = static_cast<T>(opt.min_depth);
   const T umax = T(W - 1), vmax = T(H - 1);
+  const Index sy = in.image.stride(2), sx = in.image.stride(3);
+  const Index rsy = Cr > 0 ? in.ref_map.stride(2) : 0, rsx = Cr > 0 ? in.ref_map.stride(3) : 0;
+  const bool ref_same = rsy == sy && rsx == sx;  // then the image's stencils serve the ref map
 
-  // Per row, in chunks: the coordinates first (detail::reproject_row, vectorisable), then the gathers.
-  constexpr Index kChunk = 256;
+  // Per row, in chunks: the coordinates (detail::reproject_row) and the interior stencils
+  // (detail::interior_stencils), both vectorisable, then the gathers of every channel.
   INSTA_DM_OMP(parallel for collapse(2) schedule(static))
   for (Index b = 0; b < B; ++b) {
     for (Index y = 0; y < H; ++y) {
       const auto& f = frames[static_cast<std::size_t>(b)];
-      T us[kChunk], vs[kChunk], zs[kChunk];
-      for (Index x0 = 0; x0 < W; x0 += kChunk) {
-        const Index n = std::min(kChunk, W - x0);
-        detail::reproject_row(f.proj, x0, n, T(y), &in.depth(b, 0, y, x0), in.depth.stride(3), min_depth, us, vs, zs);
+      detail::WarpChunk<T> k;
+      for (Index x0 = 0; x0 < W; x0 += detail::kWarpChunk) {
+        const Index n = std::min(detail::kWarpChunk, W - x0);
+        detail::reproject_row(f.proj, x0, n, T(y), &in.depth(b, 0, y, x0), in.depth.stride(3), min_depth, k.u, k.v,
+                              k.z);
+        detail::interior_stencils(k, n, H, W);
+        // the image planes, then the ref-map planes, kGatherPlanes at a time
+        const Index planes_total = C + (ref_same ? Cr : 0);
+        for (Index c0 = 0; c0 < planes_total; c0 += detail::kGatherPlanes) {
+          const Index np = std::min(detail::kGatherPlanes, planes_total - c0);
+          const T* src[detail::kGatherPlanes];
+          T* dst[detail::kGatherPlanes];
+          Index dst_stride[detail::kGatherPlanes];
+          for (Index i = 0; i < np; ++i) {
+            const Index c = c0 + i;
+            const bool ref = c >= C;
+            src[i] = ref ? &in.ref_map(b, c - C, 0, 0) : &in.image(b, c, 0, 0);
+            dst[i] = ref ? &out.sampled_ref(b, c - C, y, x0) : &out.warped(b, c, y, x0);
+            dst_stride[i] = ref ? out.sampled_ref.stride(3) : out.warped.stride(3);
+          }
+          detail::interior_gather(k, n, src, np, sy, sx, dst, dst_stride);
+        }
+        if (Cr > 0 && !ref_same) {
+          for (Index j = 0; j < n; ++j)
+            if (k.x0[j] >= 0) {
+              const auto sr = bilinear_stencil(k.u[j], k.v[j], H, W, rsy, rsx, opt.padding);
+              for (Index c = 0; c < Cr; ++c) out.sampled_ref(b, c, y, x0 + j) = sr.sample(&in.ref_map(b, c, 0, 0));
+            }
+        }
         for (Index j = 0; j < n; ++j) {
+          if (k.x0[j] >= 0) continue;  // an edge, outside, or not finite: the general stencil
           const Index x = x0 + j;
-          const T u = us[j], v = vs[j];
-          const auto s = bilinear_stencil(u, v, H, W, in.image.stride(2), in.image.stride(3), opt.padding);
+          const auto s = bilinear_stencil(k.u[j], k.v[j], H, W, sy, sx, opt.padding);
           for (Index c = 0; c < C; ++c) out.warped(b, c, y, x) = s.sample(&in.image(b, c, 0, 0));
-          if (out.valid.defined())
-            out.valid(b, 0, y, x) = (u >= T(0) && u <= umax && v >= T(0) && v <= vmax) ? T(1) : T(0);
-          if (out.computed_depth.defined()) out.computed_depth(b, 0, y, x) = zs[j];
           if (Cr > 0) {
-            const auto sr = in.ref_map.stride(2) == in.image.stride(2) && in.ref_map.stride(3) == in.image.stride(3)
-                                ? s
-                                : bilinear_stencil(u, v, H, W, in.ref_map.stride(2), in.ref_map.stride(3), opt.padding);
+            const auto sr = bilinear_stencil(k.u[j], k.v[j], H, W, rsy, rsx, opt.padding);
             for (Index c = 0; c < Cr; ++c) out.sampled_ref(b, c, y, x) = sr.sample(&in.ref_map(b, c, 0, 0));
           }
+        }
+        if (out.valid.defined()) {
+          T* dst = &out.valid(b, 0, y, x0);
+          const Index ds = out.valid.stride(3);
+          for (Index j = 0; j < n; ++j) {
+            const T u = k.u[j], v = k.v[j];
+            dst[j * ds] = (u >= T(0) && u <= umax && v >= T(0) && v <= vmax) ? T(1) : T(0);
+          }
+        }
+        if (out.computed_depth.defined()) {
+          T* dst = &out.computed_depth(b, 0, y, x0);
+          const Index ds = out.computed_depth.stride(3);
+          for (Index j = 0; j < n; ++j) dst[j * ds] = k.z[j];
         }
       }
     }
@@ -225,17 +419,24 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
   for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
   const T min_depth = static_cast<T>(opt.min_depth);
 
-  // 1. One pass over the target pixels (each reprojected once): p_s kept for the scatter of step 2,
-  // and the depth and pose gradients through the coordinates and D^sc.
+  // 1. One pass over the target pixels (each reprojected once): p_s kept for the scatter of step 2
+  // with, per target row, the source rows its stencils touch; and the depth and pose gradients
+  // through the coordinates and D^sc.
   const bool want_image = grad_in.image.defined() && grad_out.warped.defined();
   const bool want_ref = grad_in.ref_map.defined() && grad_out.sampled_ref.defined();
   const bool want_scatter = want_image || want_ref;
   const bool want_pose = grad_in.pose.defined();
   const bool want_chain = grad_in.depth.defined() || want_pose;
+  const bool chain_image = grad_out.warped.defined(), chain_ref = Cr > 0 && grad_out.sampled_ref.defined();
   auto& coords = detail::workspace_coords(ws, T());
   if (want_scatter && coords.size() < static_cast<std::size_t>(2 * B * H * W))
     coords.resize(static_cast<std::size_t>(2 * B * H * W));
+  if (want_scatter && ws.source_rows.size() < static_cast<std::size_t>(2 * B * H))
+    ws.source_rows.resize(static_cast<std::size_t>(2 * B * H));
   if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
+  const Index sy = in.image.stride(2), sx = in.image.stride(3);
+  const Index rsy = Cr > 0 ? in.ref_map.stride(2) : 0, rsx = Cr > 0 ? in.ref_map.stride(3) : 0;
+  const bool ref_same = rsy == sy && rsx == sx;  // then the image's stencils serve the ref map
   if (want_scatter || want_chain) {
     INSTA_DM_OMP(parallel for collapse(2) schedule(static))
     for (Index b = 0; b < B; ++b) {
@@ -243,65 +444,101 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
         const auto& f = frames[static_cast<std::size_t>(b)];
         double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
         T* uv = want_scatter ? &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))] : nullptr;
-        for (Index x = 0; x < W; ++x) {
-          const T d = in.depth(b, 0, y, x);
-          const auto r = detail::reproject_pixel(f, x, y, d, min_depth);
+        std::int32_t rows_lo = std::int32_t(H), rows_hi = -1;
+        detail::WarpChunk<T> k;
+        T clamped[detail::kWarpChunk], gu[detail::kWarpChunk], gv[detail::kWarpChunk];
+        for (Index x0 = 0; x0 < W; x0 += detail::kWarpChunk) {
+          const Index n = std::min(detail::kWarpChunk, W - x0);
+          const T* depth = &in.depth(b, 0, y, x0);
+          const Index ds = in.depth.stride(3);
+          detail::reproject_row(f.proj, x0, n, T(y), depth, ds, min_depth, k.u, k.v, k.z, clamped);
           if (uv) {
-            uv[2 * x] = r.u;
-            uv[2 * x + 1] = r.v;
+            for (Index j = 0; j < n; ++j) {
+              uv[2 * (x0 + j)] = k.u[j];
+              uv[2 * (x0 + j) + 1] = k.v[j];
+            }
+            detail::touched_source_rows(k.u, k.v, n, H, W, opt.padding, rows_lo, rows_hi);
           }
           if (!want_chain) continue;
-          T gu = T(0), gv = T(0);
-          // d(sum_c g_c sample_c)/d(u, v) of one sampled map (image or ref_map) and its output gradient.
-          const auto add_sampling_gradient = [&](const auto& map, const auto& grad, Index channels) {
-            const auto s = bilinear_stencil(r.u, r.v, H, W, map.stride(2), map.stride(3), opt.padding);
-            for (Index c = 0; c < channels; ++c) {
-              const T g = grad(b, c, y, x);
-              if (g == T(0)) continue;
-              const T* plane = &map(b, c, 0, 0);
-              gu += g * s.sample_dx(plane);
-              gv += g * s.sample_dy(plane);
-            }
-          };
-          if (grad_out.warped.defined()) add_sampling_gradient(in.image, grad_out.warped, C);
-          if (Cr > 0 && grad_out.sampled_ref.defined()) add_sampling_gradient(in.ref_map, grad_out.sampled_ref, Cr);
-          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
-          const T g_d = detail::reprojection_backward(r, gu, gv, gz, d, x, y, want_pose ? acc : nullptr);
-          if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
+          detail::interior_stencils(k, n, H, W);
+          // d(sum_c g_c sample_c)/d(u, v) of the sampled maps (image, then ref_map), channel by
+          // channel: the interior pixels plane by plane, then the others by the general stencil.
+          for (Index j = 0; j < n; ++j) gu[j] = gv[j] = T(0);
+          if (chain_image)
+            for (Index c = 0; c < C; ++c)
+              detail::interior_sample_gradient(k, n, &in.image(b, c, 0, 0), sy, sx, &grad_out.warped(b, c, y, x0),
+                                               grad_out.warped.stride(3), gu, gv);
+          if (chain_ref && ref_same)
+            for (Index c = 0; c < Cr; ++c)
+              detail::interior_sample_gradient(k, n, &in.ref_map(b, c, 0, 0), rsy, rsx,
+                                               &grad_out.sampled_ref(b, c, y, x0), grad_out.sampled_ref.stride(3), gu,
+                                               gv);
+          for (Index j = 0; j < n; ++j) {
+            if (k.x0[j] >= 0 && (ref_same || !chain_ref)) continue;
+            const Index x = x0 + j;
+            T su = T(0), sv = T(0);
+            const auto add = [&](const auto& map, const auto& grad, Index channels) {
+              const auto s = bilinear_stencil(k.u[j], k.v[j], H, W, map.stride(2), map.stride(3), opt.padding);
+              for (Index c = 0; c < channels; ++c) {
+                const T g = grad(b, c, y, x);
+                if (g == T(0)) continue;
+                const T* plane = &map(b, c, 0, 0);
+                su += g * s.sample_dx(plane);
+                sv += g * s.sample_dy(plane);
+              }
+            };
+            if (chain_image) add(in.image, grad_out.warped, C);
+            if (chain_ref) add(in.ref_map, grad_out.sampled_ref, Cr);
+            gu[j] = su;
+            gv[j] = sv;
+          }
+          // Through the coordinates and D^sc to dL/dP, then to dL/dd and the pose sums
+          // (detail::reprojection_backward, the same operations).
+          for (Index j = 0; j < n; ++j) {
+            const Index x = x0 + j;
+            detail::Reprojection<T> r;
+            r.q = detail::reprojection_direction(f.proj, T(x), T(y));
+            r.u = k.u[j];
+            r.v = k.v[j];
+            r.z = k.z[j];
+            r.clamped = clamped[j] != T(0);
+            const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+            const T g_d = detail::reprojection_backward(r, gu[j], gv[j], gz, depth[j * ds], x, y, want_pose ? acc : nullptr);
+            if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
+          }
         }
         if (want_pose) {
           double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
-          for (int k = 0; k < 12; ++k) dst[k] = acc[k];
+          for (int i = 0; i < 12; ++i) dst[i] = acc[i];
+        }
+        if (uv) {
+          ws.source_rows[static_cast<std::size_t>(2 * (b * H + y))] = rows_lo;
+          ws.source_rows[static_cast<std::size_t>(2 * (b * H + y) + 1)] = rows_hi;
         }
       }
     }
   }
 
-  // 2. Image and ref-map gradients: a scatter from the kept p_s, one (b, channel) plane per
-  // iteration, race-free, in pixel order whatever the thread count.
+  // 2. Image and ref-map gradients: a scatter from the kept p_s. Each task owns a band of source
+  // rows of one batch item and visits the target pixels whose taps land in it, in pixel order:
+  // every source value receives its terms in the order of a serial scatter, whatever the bands or
+  // the thread count.
   if (grad_in.image.defined() || grad_in.ref_map.defined()) {
-    const Index planes = B * (C + Cr);
+    const Index per_item = std::min(H, std::max<Index>(1, (2 * Index(max_threads()) + B - 1) / B));
+    const Index band = (H + per_item - 1) / per_item;
+    const Index tasks = B * per_item;
     INSTA_DM_OMP(parallel for schedule(dynamic, 1))
-    for (Index i = 0; i < planes; ++i) {
-      const Index b = i / (C + Cr), c = i % (C + Cr);
-      const bool is_ref = c >= C;
-      const TensorView<T, 4>& g_src = is_ref ? grad_in.ref_map : grad_in.image;
-      if (!g_src.defined()) continue;
-      const Index ch = is_ref ? c - C : c;
-      for (Index y = 0; y < H; ++y)
-        for (Index x = 0; x < W; ++x) g_src(b, ch, y, x) = T(0);
-      if (is_ref ? !want_ref : !want_image) continue;
-      const TensorView<const T, 4>& g_up = is_ref ? grad_out.sampled_ref : grad_out.warped;
-      T* plane = &g_src(b, ch, 0, 0);
-      const Index sy = g_src.stride(2), sx = g_src.stride(3);
-      for (Index y = 0; y < H; ++y) {
-        const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))];
-        for (Index x = 0; x < W; ++x) {
-          const T g = g_up(b, ch, y, x);
-          if (g == T(0)) continue;
-          bilinear_stencil(uv[2 * x], uv[2 * x + 1], H, W, sy, sx, opt.padding).scatter(plane, g);
-        }
-      }
+    for (Index task = 0; task < tasks; ++task) {
+      const Index b = task / per_item, r0 = (task % per_item) * band, r1 = std::min(H, r0 + band);
+      for (Index c = 0; c < (grad_in.image.defined() ? C : 0); ++c)
+        for (Index y = r0; y < r1; ++y)
+          for (Index x = 0; x < W; ++x) grad_in.image(b, c, y, x) = T(0);
+      for (Index c = 0; c < (grad_in.ref_map.defined() ? Cr : 0); ++c)
+        for (Index y = r0; y < r1; ++y)
+          for (Index x = 0; x < W; ++x) grad_in.ref_map(b, c, y, x) = T(0);
+      if (!want_scatter || r0 >= r1) continue;
+      detail::scatter_band(grad_out, grad_in, want_image, want_ref, coords, ws.source_rows, b, r0, r1, C, Cr, H, W,
+                           opt.padding);
     }
   }
 
@@ -320,3 +557,5 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
 }
 
 }  // namespace insta_dm
+
+INSTA_DM_SIMD_WARNINGS_ON
