@@ -11,6 +11,7 @@ insta_dm_tests = [
   'test_instance_synthesis',
   'test_inverse_warp',
   'test_inverse_warp_independent',
+  'test_inverse_warp_paths',
   'test_kitti_raw',
   'test_kitti_vis',
   'test_losses',

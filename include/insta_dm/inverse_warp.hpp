@@ -201,20 +201,30 @@ INSTA_DM_ALWAYS_INLINE void interior_gather(const WarpChunk<T>& k, Index n, cons
   }
 }
 
-/// For every interior pixel of a chunk, su[j] += g d sample / du and sv[j] += g d sample / dv of
-/// one plane (BilinearStencil::sample_dx, sample_dy; skipped where g = 0), g = grad[j * grad_stride].
+/// For every interior pixel of a chunk, su[j] += sum_c g_c d sample_c / du and likewise sv[j] for
+/// dv, over up to kGatherPlanes planes of equal strides (sy, sx) in order, g_c =
+/// grads[c][j * grad_stride[c]] (BilinearStencil::sample_dx, sample_dy; skipped where g_c = 0).
 template <class T>
-INSTA_DM_ALWAYS_INLINE void interior_sample_gradient(const WarpChunk<T>& k, Index n, const T* plane, Index sy,
-                                                     Index sx, const T* grad, Index grad_stride, T* su, T* sv) {
+INSTA_DM_ALWAYS_INLINE void interior_sample_gradient(const WarpChunk<T>& k, Index n, const T* const* planes,
+                                                     const T* const* grads, const Index* grad_stride, Index np,
+                                                     Index sy, Index sx, T* su, T* sv) {
   for (Index j = 0; j < n; ++j) {
     if (k.x0[j] < 0) continue;
-    const T g = grad[j * grad_stride], wx = k.wx[j], wy = k.wy[j];
-    const T* p = plane + (Index(k.y0[j]) * sy + Index(k.x0[j]) * sx);
-    const T p0 = p[0], p1 = p[sx], p2 = p[sy], p3 = p[sy + sx];
-    const T du = g * (-(T(1) - wy) * p0 + (T(1) - wy) * p1 + -wy * p2 + wy * p3);
-    const T dv = g * (-(T(1) - wx) * p0 + -wx * p1 + (T(1) - wx) * p2 + wx * p3);
-    su[j] += select(g == T(0), T(0), du);  // su is never -0, so + 0 keeps it bit for bit
-    sv[j] += select(g == T(0), T(0), dv);
+    const T wx = k.wx[j], wy = k.wy[j];
+    const T dx0 = -(T(1) - wy), dx1 = T(1) - wy, dx2 = -wy, dx3 = wy;  // dweight_dx
+    const T dy0 = -(T(1) - wx), dy1 = -wx, dy2 = T(1) - wx, dy3 = wx;  // dweight_dy
+    const Index o = Index(k.y0[j]) * sy + Index(k.x0[j]) * sx;
+    T au = su[j], av = sv[j];
+    for (Index c = 0; c < np; ++c) {
+      const T g = grads[c][j * grad_stride[c]];
+      if (g == T(0)) continue;
+      const T* p = planes[c] + o;
+      const T p0 = p[0], p1 = p[sx], p2 = p[sy], p3 = p[sy + sx];
+      au += g * (dx0 * p0 + dx1 * p1 + dx2 * p2 + dx3 * p3);
+      av += g * (dy0 * p0 + dy1 * p1 + dy2 * p2 + dy3 * p3);
+    }
+    su[j] = au;
+    sv[j] = av;
   }
 }
 
@@ -229,8 +239,9 @@ inline void touched_source_rows(const T* u, const T* v, Index n, Index H, Index 
     if (padding == Padding::zeros && !(u[j] > T(-1) && u[j] < T(W) && v[j] > T(-1) && v[j] < T(H))) continue;
     const T vv = std::min(std::max(v[j], T(-1)), T(H));
     const std::int32_t f = static_cast<std::int32_t>(std::floor(vv));
-    lo = std::min(lo, std::max(f, std::int32_t(0)));
-    hi = std::max(hi, std::min(f + 1, std::int32_t(H - 1)));
+    const std::int32_t last = std::int32_t(H - 1);
+    lo = std::min(lo, std::min(std::max(f, std::int32_t(0)), last));  // f = H under border padding
+    hi = std::max(hi, std::min(f + 1, last));
   }
 }
 
@@ -241,57 +252,81 @@ void scatter_band(const InverseWarpGradOutputs<T>& grad_out, const InverseWarpGr
                   bool want_ref, const std::vector<T>& coords, const std::vector<std::int32_t>& source_rows, Index b,
                   Index r0, Index r1, Index C, Index Cr, Index H, Index W, Padding padding) {
   const T umax = T(W - 1), vmax = T(H - 1);
-  const Index gsy = want_image ? grad_in.image.stride(2) : 0, gsx = want_image ? grad_in.image.stride(3) : 0;
-  const Index rsy = want_ref ? grad_in.ref_map.stride(2) : 0, rsx = want_ref ? grad_in.ref_map.stride(3) : 0;
-  for (Index ty = 0; ty < H; ++ty) {
-    const std::int32_t lo = source_rows[static_cast<std::size_t>(2 * (b * H + ty))];
-    const std::int32_t hi = source_rows[static_cast<std::size_t>(2 * (b * H + ty) + 1)];
-    if (hi < r0 || lo >= r1) continue;  // also the empty span (lo > hi)
-    const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + ty) * W))];
-    for (Index x = 0; x < W; ++x) {
-      const T u = uv[2 * x], v = uv[2 * x + 1];
-      if (u >= T(0) && u < umax && v >= T(0) && v < vmax) {  // interior (interior_stencils)
-        const std::int32_t xi = static_cast<std::int32_t>(u), yi = static_cast<std::int32_t>(v);
-        if (yi + 1 < r0 || yi >= r1) continue;
-        const T wx = u - T(xi), wy = v - T(yi);
-        const T w0 = (T(1) - wx) * (T(1) - wy), w1 = wx * (T(1) - wy), w2 = (T(1) - wx) * wy, w3 = wx * wy;
-        const bool top = yi >= r0, bottom = yi + 1 < r1;
-        const auto put = [&](T* p, Index ty_, Index tx_, T g) {
-          if (g == T(0)) return;
-          if (top) {
-            p[0] += w0 * g;
-            p[tx_] += w1 * g;
+  const Index planes_total = (want_image ? C : 0) + (want_ref ? Cr : 0);
+  // Planes of one group share their strides (gradient and upstream), so one offset serves them all.
+  const Index gsy = want_image ? grad_in.image.stride(2) : grad_in.ref_map.stride(2);
+  const Index gsx = want_image ? grad_in.image.stride(3) : grad_in.ref_map.stride(3);
+  for (Index c0 = 0; c0 < planes_total; c0 += kGatherPlanes) {
+    const Index np = std::min(kGatherPlanes, planes_total - c0);
+    T* dst[kGatherPlanes];
+    const T* up[kGatherPlanes];
+    Index up_sy[kGatherPlanes], up_sx[kGatherPlanes];
+    bool uniform = true;  // all of the group's gradient planes have strides (gsy, gsx)
+    for (Index i = 0; i < np; ++i) {
+      const Index c = c0 + i, cr = want_image ? c - C : c;  // cr >= 0: a ref-map plane
+      const TensorView<T, 4>& g = cr >= 0 ? grad_in.ref_map : grad_in.image;
+      const TensorView<const T, 4>& u = cr >= 0 ? grad_out.sampled_ref : grad_out.warped;
+      const Index ch = cr >= 0 ? cr : c;
+      dst[i] = &g(b, ch, 0, 0);
+      up[i] = &u(b, ch, 0, 0);
+      up_sy[i] = u.stride(2);
+      up_sx[i] = u.stride(3);
+      uniform = uniform && g.stride(2) == gsy && g.stride(3) == gsx;
+    }
+    for (Index ty = 0; ty < H; ++ty) {
+      const std::int32_t lo = source_rows[static_cast<std::size_t>(2 * (b * H + ty))];
+      const std::int32_t hi = source_rows[static_cast<std::size_t>(2 * (b * H + ty) + 1)];
+      if (hi < r0 || lo >= r1) continue;  // also the empty span (lo > hi)
+      const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + ty) * W))];
+      const T* up_row[kGatherPlanes];
+      for (Index i = 0; i < np; ++i) up_row[i] = up[i] + ty * up_sy[i];
+      for (Index x = 0; x < W; ++x) {
+        const T u = uv[2 * x], v = uv[2 * x + 1];
+        if (uniform && u >= T(0) && u < umax && v >= T(0) && v < vmax) {  // interior (interior_stencils)
+          const std::int32_t xi = static_cast<std::int32_t>(u), yi = static_cast<std::int32_t>(v);
+          if (yi + 1 < r0 || yi >= r1) continue;
+          const T wx = u - T(xi), wy = v - T(yi);
+          const T w0 = (T(1) - wx) * (T(1) - wy), w1 = wx * (T(1) - wy), w2 = (T(1) - wx) * wy, w3 = wx * wy;
+          const Index o = Index(yi) * gsy + Index(xi) * gsx;
+          if (yi >= r0 && yi + 1 < r1) {  // both rows of taps in the band
+            for (Index i = 0; i < np; ++i) {
+              const T g = up_row[i][x * up_sx[i]];
+              if (g == T(0)) continue;
+              T* p = dst[i] + o;
+              p[0] += w0 * g;
+              p[gsx] += w1 * g;
+              p[gsy] += w2 * g;
+              p[gsy + gsx] += w3 * g;
+            }
+          } else {
+            const bool top = yi >= r0;
+            for (Index i = 0; i < np; ++i) {
+              const T g = up_row[i][x * up_sx[i]];
+              if (g == T(0)) continue;
+              T* p = dst[i] + o;
+              if (top) {
+                p[0] += w0 * g;
+                p[gsx] += w1 * g;
+              } else {
+                p[gsy] += w2 * g;
+                p[gsy + gsx] += w3 * g;
+              }
+            }
           }
-          if (bottom) {
-            p[ty_] += w2 * g;
-            p[ty_ + tx_] += w3 * g;
-          }
-        };
-        if (want_image) {
-          const Index o = yi * gsy + xi * gsx;
-          for (Index c = 0; c < C; ++c) put(&grad_in.image(b, c, 0, 0) + o, gsy, gsx, grad_out.warped(b, c, ty, x));
-        }
-        if (want_ref) {
-          const Index o = yi * rsy + xi * rsx;
-          for (Index c = 0; c < Cr; ++c)
-            put(&grad_in.ref_map(b, c, 0, 0) + o, rsy, rsx, grad_out.sampled_ref(b, c, ty, x));
-        }
-      } else {
-        // The general stencil; its rows come from the same function with strides (1, 0). Taps of
-        // weight 0 (outside under zeros padding, or on an edge) add nothing and are skipped.
-        const auto rows = bilinear_stencil(u, v, H, W, Index(1), Index(0), padding);
-        const auto put = [&](const TensorView<T, 4>& dst, const TensorView<const T, 4>& up, Index channels) {
-          const auto s = bilinear_stencil(u, v, H, W, dst.stride(2), dst.stride(3), padding);
-          for (Index c = 0; c < channels; ++c) {
-            const T g = up(b, c, ty, x);
+        } else {
+          // The general stencil; its rows come from the same function with strides (1, 0). Taps of
+          // weight 0 (outside under zeros padding, or on an edge) add nothing and are skipped.
+          const auto rows = bilinear_stencil(u, v, H, W, Index(1), Index(0), padding);
+          for (Index i = 0; i < np; ++i) {
+            const T g = up_row[i][x * up_sx[i]];
             if (g == T(0)) continue;
-            T* plane = &dst(b, c, 0, 0);
-            for (int i = 0; i < 4; ++i)
-              if (s.weight[i] != T(0) && rows.offset[i] >= r0 && rows.offset[i] < r1) plane[s.offset[i]] += s.weight[i] * g;
+            const Index c = c0 + i, cr = want_image ? c - C : c;
+            const TensorView<T, 4>& dv = cr >= 0 ? grad_in.ref_map : grad_in.image;
+            const auto s = bilinear_stencil(u, v, H, W, dv.stride(2), dv.stride(3), padding);
+            for (int t = 0; t < 4; ++t)
+              if (s.weight[t] != T(0) && rows.offset[t] >= r0 && rows.offset[t] < r1) dst[i][s.offset[t]] += s.weight[t] * g;
           }
-        };
-        if (want_image) put(grad_in.image, grad_out.warped, C);
-        if (want_ref) put(grad_in.ref_map, grad_out.sampled_ref, Cr);
+        }
       }
     }
   }
@@ -464,15 +499,22 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
           // d(sum_c g_c sample_c)/d(u, v) of the sampled maps (image, then ref_map), channel by
           // channel: the interior pixels plane by plane, then the others by the general stencil.
           for (Index j = 0; j < n; ++j) gu[j] = gv[j] = T(0);
-          if (chain_image)
-            for (Index c = 0; c < C; ++c)
-              detail::interior_sample_gradient(k, n, &in.image(b, c, 0, 0), sy, sx, &grad_out.warped(b, c, y, x0),
-                                               grad_out.warped.stride(3), gu, gv);
-          if (chain_ref && ref_same)
-            for (Index c = 0; c < Cr; ++c)
-              detail::interior_sample_gradient(k, n, &in.ref_map(b, c, 0, 0), rsy, rsx,
-                                               &grad_out.sampled_ref(b, c, y, x0), grad_out.sampled_ref.stride(3), gu,
-                                               gv);
+          {
+            const Index planes_total = (chain_image ? C : 0) + (chain_ref && ref_same ? Cr : 0);
+            for (Index c0 = 0; c0 < planes_total; c0 += detail::kGatherPlanes) {
+              const Index np = std::min(detail::kGatherPlanes, planes_total - c0);
+              const T* src[detail::kGatherPlanes];
+              const T* up[detail::kGatherPlanes];
+              Index up_stride[detail::kGatherPlanes];
+              for (Index i = 0; i < np; ++i) {
+                const Index c = c0 + i, cr = chain_image ? c - C : c;  // cr >= 0: a ref-map plane
+                src[i] = cr >= 0 ? &in.ref_map(b, cr, 0, 0) : &in.image(b, c, 0, 0);
+                up[i] = cr >= 0 ? &grad_out.sampled_ref(b, cr, y, x0) : &grad_out.warped(b, c, y, x0);
+                up_stride[i] = cr >= 0 ? grad_out.sampled_ref.stride(3) : grad_out.warped.stride(3);
+              }
+              detail::interior_sample_gradient(k, n, src, up, up_stride, np, sy, sx, gu, gv);
+            }
+          }
           for (Index j = 0; j < n; ++j) {
             if (k.x0[j] >= 0 && (ref_same || !chain_ref)) continue;
             const Index x = x0 + j;
