@@ -245,91 +245,114 @@ inline void touched_source_rows(const T* u, const T* v, Index n, Index H, Index 
   }
 }
 
-/// The image and ref-map gradient terms of batch item b that land in source rows [r0, r1): the
-/// adjoint of the sampling (BilinearStencil::scatter), target pixels in order, taps in order.
+/// Up to kGatherPlanes gradient planes of batch item b (the image's, then the ref map's, from
+/// plane c0 on) and their upstream gradients, for scatter_pixel.
+template <class T>
+struct ScatterPlanes {
+  Index np = 0;
+  T* dst[kGatherPlanes];
+  Index dst_sy[kGatherPlanes], dst_sx[kGatherPlanes];
+  const T* up[kGatherPlanes];
+  Index up_sy[kGatherPlanes], up_sx[kGatherPlanes];
+  Index gsy = 0, gsx = 0;  // the strides of dst[0]
+  bool uniform = true;     // all dst planes have strides (gsy, gsx): one offset serves them all
+};
+
+template <class T>
+ScatterPlanes<T> scatter_planes(const InverseWarpGradOutputs<T>& grad_out, const InverseWarpGradInputs<T>& grad_in,
+                                bool want_image, bool want_ref, Index b, Index c0, Index C, Index Cr) {
+  ScatterPlanes<T> sp;
+  const Index planes_total = (want_image ? C : 0) + (want_ref ? Cr : 0);
+  sp.np = std::min(kGatherPlanes, planes_total - c0);
+  for (Index i = 0; i < sp.np; ++i) {
+    const Index c = c0 + i, cr = want_image ? c - C : c;  // cr >= 0: a ref-map plane
+    const TensorView<T, 4>& g = cr >= 0 ? grad_in.ref_map : grad_in.image;
+    const TensorView<const T, 4>& u = cr >= 0 ? grad_out.sampled_ref : grad_out.warped;
+    const Index ch = cr >= 0 ? cr : c;
+    sp.dst[i] = &g(b, ch, 0, 0);
+    sp.dst_sy[i] = g.stride(2);
+    sp.dst_sx[i] = g.stride(3);
+    sp.up[i] = &u(b, ch, 0, 0);
+    sp.up_sy[i] = u.stride(2);
+    sp.up_sx[i] = u.stride(3);
+    sp.uniform = sp.uniform && sp.dst_sy[i] == sp.dst_sy[0] && sp.dst_sx[i] == sp.dst_sx[0];
+  }
+  sp.gsy = sp.dst_sy[0];
+  sp.gsx = sp.dst_sx[0];
+  return sp;
+}
+
+/// The terms of target pixel (x, ty) with p_s = (u, v) that land in source rows [r0, r1): the
+/// adjoint of the sampling (BilinearStencil::scatter, taps in order; skipped where the upstream
+/// gradient is 0). up_row[i]: row ty of sp.up[i].
+template <class T>
+INSTA_DM_ALWAYS_INLINE void scatter_pixel(const ScatterPlanes<T>& sp, const T* const* up_row, Index x, T u, T v,
+                                          Index r0, Index r1, Index H, Index W, Padding padding) {
+  if (sp.uniform && u >= T(0) && u < T(W - 1) && v >= T(0) && v < T(H - 1)) {  // interior (interior_stencils)
+    const std::int32_t xi = static_cast<std::int32_t>(u), yi = static_cast<std::int32_t>(v);
+    if (yi + 1 < r0 || yi >= r1) return;
+    const T wx = u - T(xi), wy = v - T(yi);
+    const T w0 = (T(1) - wx) * (T(1) - wy), w1 = wx * (T(1) - wy), w2 = (T(1) - wx) * wy, w3 = wx * wy;
+    const Index gsy = sp.gsy, gsx = sp.gsx, o = Index(yi) * gsy + Index(xi) * gsx;
+    const bool top = yi >= r0, bottom = yi + 1 < r1;
+    for (Index i = 0; i < sp.np; ++i) {
+      const T g = up_row[i][x * sp.up_sx[i]];
+      if (g == T(0)) continue;
+      T* p = sp.dst[i] + o;
+      if (top) {
+        p[0] += w0 * g;
+        p[gsx] += w1 * g;
+      }
+      if (bottom) {
+        p[gsy] += w2 * g;
+        p[gsy + gsx] += w3 * g;
+      }
+    }
+    return;
+  }
+  // The general stencil; its rows come from the same function with strides (1, 0). Taps of weight
+  // 0 (outside under zeros padding, or on an edge) add nothing and are skipped.
+  const auto rows = bilinear_stencil(u, v, H, W, Index(1), Index(0), padding);
+  for (Index i = 0; i < sp.np; ++i) {
+    const T g = up_row[i][x * sp.up_sx[i]];
+    if (g == T(0)) continue;
+    const auto s = bilinear_stencil(u, v, H, W, sp.dst_sy[i], sp.dst_sx[i], padding);
+    for (int t = 0; t < 4; ++t)
+      if (s.weight[t] != T(0) && rows.offset[t] >= r0 && rows.offset[t] < r1) sp.dst[i][s.offset[t]] += s.weight[t] * g;
+  }
+}
+
+/// The image and ref-map gradient terms of batch item b that land in source rows [r0, r1), target
+/// pixels in order (scatter_pixel), from the kept p_s and per target row the span of source rows.
 template <class T>
 void scatter_band(const InverseWarpGradOutputs<T>& grad_out, const InverseWarpGradInputs<T>& grad_in, bool want_image,
                   bool want_ref, const std::vector<T>& coords, const std::vector<std::int32_t>& source_rows, Index b,
                   Index r0, Index r1, Index C, Index Cr, Index H, Index W, Padding padding) {
-  const T umax = T(W - 1), vmax = T(H - 1);
   const Index planes_total = (want_image ? C : 0) + (want_ref ? Cr : 0);
-  // Planes of one group share their strides (gradient and upstream), so one offset serves them all.
-  const Index gsy = want_image ? grad_in.image.stride(2) : grad_in.ref_map.stride(2);
-  const Index gsx = want_image ? grad_in.image.stride(3) : grad_in.ref_map.stride(3);
   for (Index c0 = 0; c0 < planes_total; c0 += kGatherPlanes) {
-    const Index np = std::min(kGatherPlanes, planes_total - c0);
-    T* dst[kGatherPlanes];
-    const T* up[kGatherPlanes];
-    Index up_sy[kGatherPlanes], up_sx[kGatherPlanes];
-    bool uniform = true;  // all of the group's gradient planes have strides (gsy, gsx)
-    for (Index i = 0; i < np; ++i) {
-      const Index c = c0 + i, cr = want_image ? c - C : c;  // cr >= 0: a ref-map plane
-      const TensorView<T, 4>& g = cr >= 0 ? grad_in.ref_map : grad_in.image;
-      const TensorView<const T, 4>& u = cr >= 0 ? grad_out.sampled_ref : grad_out.warped;
-      const Index ch = cr >= 0 ? cr : c;
-      dst[i] = &g(b, ch, 0, 0);
-      up[i] = &u(b, ch, 0, 0);
-      up_sy[i] = u.stride(2);
-      up_sx[i] = u.stride(3);
-      uniform = uniform && g.stride(2) == gsy && g.stride(3) == gsx;
-    }
+    const auto sp = scatter_planes(grad_out, grad_in, want_image, want_ref, b, c0, C, Cr);
     for (Index ty = 0; ty < H; ++ty) {
       const std::int32_t lo = source_rows[static_cast<std::size_t>(2 * (b * H + ty))];
       const std::int32_t hi = source_rows[static_cast<std::size_t>(2 * (b * H + ty) + 1)];
       if (hi < r0 || lo >= r1) continue;  // also the empty span (lo > hi)
       const T* uv = &coords[static_cast<std::size_t>(2 * ((b * H + ty) * W))];
       const T* up_row[kGatherPlanes];
-      for (Index i = 0; i < np; ++i) up_row[i] = up[i] + ty * up_sy[i];
-      for (Index x = 0; x < W; ++x) {
-        const T u = uv[2 * x], v = uv[2 * x + 1];
-        if (uniform && u >= T(0) && u < umax && v >= T(0) && v < vmax) {  // interior (interior_stencils)
-          const std::int32_t xi = static_cast<std::int32_t>(u), yi = static_cast<std::int32_t>(v);
-          if (yi + 1 < r0 || yi >= r1) continue;
-          const T wx = u - T(xi), wy = v - T(yi);
-          const T w0 = (T(1) - wx) * (T(1) - wy), w1 = wx * (T(1) - wy), w2 = (T(1) - wx) * wy, w3 = wx * wy;
-          const Index o = Index(yi) * gsy + Index(xi) * gsx;
-          if (yi >= r0 && yi + 1 < r1) {  // both rows of taps in the band
-            for (Index i = 0; i < np; ++i) {
-              const T g = up_row[i][x * up_sx[i]];
-              if (g == T(0)) continue;
-              T* p = dst[i] + o;
-              p[0] += w0 * g;
-              p[gsx] += w1 * g;
-              p[gsy] += w2 * g;
-              p[gsy + gsx] += w3 * g;
-            }
-          } else {
-            const bool top = yi >= r0;
-            for (Index i = 0; i < np; ++i) {
-              const T g = up_row[i][x * up_sx[i]];
-              if (g == T(0)) continue;
-              T* p = dst[i] + o;
-              if (top) {
-                p[0] += w0 * g;
-                p[gsx] += w1 * g;
-              } else {
-                p[gsy] += w2 * g;
-                p[gsy + gsx] += w3 * g;
-              }
-            }
-          }
-        } else {
-          // The general stencil; its rows come from the same function with strides (1, 0). Taps of
-          // weight 0 (outside under zeros padding, or on an edge) add nothing and are skipped.
-          const auto rows = bilinear_stencil(u, v, H, W, Index(1), Index(0), padding);
-          for (Index i = 0; i < np; ++i) {
-            const T g = up_row[i][x * up_sx[i]];
-            if (g == T(0)) continue;
-            const Index c = c0 + i, cr = want_image ? c - C : c;
-            const TensorView<T, 4>& dv = cr >= 0 ? grad_in.ref_map : grad_in.image;
-            const auto s = bilinear_stencil(u, v, H, W, dv.stride(2), dv.stride(3), padding);
-            for (int t = 0; t < 4; ++t)
-              if (s.weight[t] != T(0) && rows.offset[t] >= r0 && rows.offset[t] < r1) dst[i][s.offset[t]] += s.weight[t] * g;
-          }
-        }
-      }
+      for (Index i = 0; i < sp.np; ++i) up_row[i] = sp.up[i] + ty * sp.up_sy[i];
+      for (Index x = 0; x < W; ++x) scatter_pixel(sp, up_row, x, uv[2 * x], uv[2 * x + 1], r0, r1, H, W, padding);
     }
   }
+}
+
+/// Zeroes rows [r0, r1) of every given image and ref-map gradient plane of batch item b.
+template <class T>
+void zero_gradient_rows(const InverseWarpGradInputs<T>& grad_in, Index b, Index r0, Index r1, Index C, Index Cr,
+                        Index W) {
+  for (Index c = 0; c < (grad_in.image.defined() ? C : 0); ++c)
+    for (Index y = r0; y < r1; ++y)
+      for (Index x = 0; x < W; ++x) grad_in.image(b, c, y, x) = T(0);
+  for (Index c = 0; c < (grad_in.ref_map.defined() ? Cr : 0); ++c)
+    for (Index y = r0; y < r1; ++y)
+      for (Index x = 0; x < W; ++x) grad_in.ref_map(b, c, y, x) = T(0);
 }
 
 }  // namespace detail
@@ -454,133 +477,154 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
   for (Index b = 0; b < B; ++b) frames.push_back(detail::inverse_warp_frame(in, b));
   const T min_depth = static_cast<T>(opt.min_depth);
 
-  // 1. One pass over the target pixels (each reprojected once): p_s kept for the scatter of step 2
-  // with, per target row, the source rows its stencils touch; and the depth and pose gradients
-  // through the coordinates and D^sc.
+  // 1. One pass over the target pixels (each reprojected once): the depth and pose gradients
+  // through the coordinates and D^sc, and the image and ref-map gradients, a scatter. Where the
+  // batch items divide among the threads (always on one thread), a thread takes whole items and
+  // scatters each row as it goes; otherwise p_s is kept, with per target row the source rows its
+  // stencils touch, for step 2. Either way every source value receives its terms in the order of a
+  // serial scatter (target pixels in order), whatever the thread count.
   const bool want_image = grad_in.image.defined() && grad_out.warped.defined();
   const bool want_ref = grad_in.ref_map.defined() && grad_out.sampled_ref.defined();
   const bool want_scatter = want_image || want_ref;
   const bool want_pose = grad_in.pose.defined();
   const bool want_chain = grad_in.depth.defined() || want_pose;
   const bool chain_image = grad_out.warped.defined(), chain_ref = Cr > 0 && grad_out.sampled_ref.defined();
+  const bool zero_grads = grad_in.image.defined() || grad_in.ref_map.defined();
+  const Index threads = Index(max_threads());
+  const bool fused = threads == 1 || B % threads == 0;
+  const bool keep_coords = want_scatter && !fused;
   auto& coords = detail::workspace_coords(ws, T());
-  if (want_scatter && coords.size() < static_cast<std::size_t>(2 * B * H * W))
+  if (keep_coords && coords.size() < static_cast<std::size_t>(2 * B * H * W))
     coords.resize(static_cast<std::size_t>(2 * B * H * W));
-  if (want_scatter && ws.source_rows.size() < static_cast<std::size_t>(2 * B * H))
+  if (keep_coords && ws.source_rows.size() < static_cast<std::size_t>(2 * B * H))
     ws.source_rows.resize(static_cast<std::size_t>(2 * B * H));
   if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
   const Index sy = in.image.stride(2), sx = in.image.stride(3);
   const Index rsy = Cr > 0 ? in.ref_map.stride(2) : 0, rsx = Cr > 0 ? in.ref_map.stride(3) : 0;
   const bool ref_same = rsy == sy && rsx == sx;  // then the image's stencils serve the ref map
-  if (want_scatter || want_chain) {
-    INSTA_DM_OMP(parallel for collapse(2) schedule(static))
-    for (Index b = 0; b < B; ++b) {
-      for (Index y = 0; y < H; ++y) {
-        const auto& f = frames[static_cast<std::size_t>(b)];
-        double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
-        T* uv = want_scatter ? &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))] : nullptr;
-        std::int32_t rows_lo = std::int32_t(H), rows_hi = -1;
-        detail::WarpChunk<T> k;
-        T clamped[detail::kWarpChunk], gu[detail::kWarpChunk], gv[detail::kWarpChunk];
-        for (Index x0 = 0; x0 < W; x0 += detail::kWarpChunk) {
-          const Index n = std::min(detail::kWarpChunk, W - x0);
-          const T* depth = &in.depth(b, 0, y, x0);
-          const Index ds = in.depth.stride(3);
-          detail::reproject_row(f.proj, x0, n, T(y), depth, ds, min_depth, k.u, k.v, k.z, clamped);
-          if (uv) {
-            for (Index j = 0; j < n; ++j) {
-              uv[2 * (x0 + j)] = k.u[j];
-              uv[2 * (x0 + j) + 1] = k.v[j];
-            }
-            detail::touched_source_rows(k.u, k.v, n, H, W, opt.padding, rows_lo, rows_hi);
-          }
-          if (!want_chain) continue;
-          detail::interior_stencils(k, n, H, W);
-          // d(sum_c g_c sample_c)/d(u, v) of the sampled maps (image, then ref_map), channel by
-          // channel: the interior pixels plane by plane, then the others by the general stencil.
-          for (Index j = 0; j < n; ++j) gu[j] = gv[j] = T(0);
-          {
-            const Index planes_total = (chain_image ? C : 0) + (chain_ref && ref_same ? Cr : 0);
-            for (Index c0 = 0; c0 < planes_total; c0 += detail::kGatherPlanes) {
-              const Index np = std::min(detail::kGatherPlanes, planes_total - c0);
-              const T* src[detail::kGatherPlanes];
-              const T* up[detail::kGatherPlanes];
-              Index up_stride[detail::kGatherPlanes];
-              for (Index i = 0; i < np; ++i) {
-                const Index c = c0 + i, cr = chain_image ? c - C : c;  // cr >= 0: a ref-map plane
-                src[i] = cr >= 0 ? &in.ref_map(b, cr, 0, 0) : &in.image(b, c, 0, 0);
-                up[i] = cr >= 0 ? &grad_out.sampled_ref(b, cr, y, x0) : &grad_out.warped(b, c, y, x0);
-                up_stride[i] = cr >= 0 ? grad_out.sampled_ref.stride(3) : grad_out.warped.stride(3);
-              }
-              detail::interior_sample_gradient(k, n, src, up, up_stride, np, sy, sx, gu, gv);
-            }
-          }
-          for (Index j = 0; j < n; ++j) {
-            if (k.x0[j] >= 0 && (ref_same || !chain_ref)) continue;
-            const Index x = x0 + j;
-            T su = T(0), sv = T(0);
-            const auto add = [&](const auto& map, const auto& grad, Index channels) {
-              const auto s = bilinear_stencil(k.u[j], k.v[j], H, W, map.stride(2), map.stride(3), opt.padding);
-              for (Index c = 0; c < channels; ++c) {
-                const T g = grad(b, c, y, x);
-                if (g == T(0)) continue;
-                const T* plane = &map(b, c, 0, 0);
-                su += g * s.sample_dx(plane);
-                sv += g * s.sample_dy(plane);
-              }
-            };
-            if (chain_image) add(in.image, grad_out.warped, C);
-            if (chain_ref) add(in.ref_map, grad_out.sampled_ref, Cr);
-            gu[j] = su;
-            gv[j] = sv;
-          }
-          // Through the coordinates and D^sc to dL/dP, then to dL/dd and the pose sums
-          // (detail::reprojection_backward, the same operations).
-          for (Index j = 0; j < n; ++j) {
-            const Index x = x0 + j;
-            detail::Reprojection<T> r;
-            r.q = detail::reprojection_direction(f.proj, T(x), T(y));
-            r.u = k.u[j];
-            r.v = k.v[j];
-            r.z = k.z[j];
-            r.clamped = clamped[j] != T(0);
-            const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
-            const T g_d = detail::reprojection_backward(r, gu[j], gv[j], gz, depth[j * ds], x, y, want_pose ? acc : nullptr);
-            if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
-          }
+  const Index scatter_planes_total = (want_image ? C : 0) + (want_ref ? Cr : 0);
+
+  // One target row: the chain to depth and pose, then (fused) its scatter or (else) its p_s.
+  const auto row = [&](Index b, Index y) {
+    const auto& f = frames[static_cast<std::size_t>(b)];
+    double acc[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0};
+    T* uv = keep_coords ? &coords[static_cast<std::size_t>(2 * ((b * H + y) * W))] : nullptr;
+    std::int32_t rows_lo = std::int32_t(H), rows_hi = -1;
+    detail::WarpChunk<T> k;
+    T clamped[detail::kWarpChunk], gu[detail::kWarpChunk], gv[detail::kWarpChunk];
+    for (Index x0 = 0; x0 < W; x0 += detail::kWarpChunk) {
+      const Index n = std::min(detail::kWarpChunk, W - x0);
+      const T* depth = &in.depth(b, 0, y, x0);
+      const Index ds = in.depth.stride(3);
+      detail::reproject_row(f.proj, x0, n, T(y), depth, ds, min_depth, k.u, k.v, k.z, clamped);
+      if (uv) {
+        for (Index j = 0; j < n; ++j) {
+          uv[2 * (x0 + j)] = k.u[j];
+          uv[2 * (x0 + j) + 1] = k.v[j];
         }
-        if (want_pose) {
-          double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
-          for (int i = 0; i < 12; ++i) dst[i] = acc[i];
+        detail::touched_source_rows(k.u, k.v, n, H, W, opt.padding, rows_lo, rows_hi);
+      }
+      if (want_chain) {
+        detail::interior_stencils(k, n, H, W);
+        // d(sum_c g_c sample_c)/d(u, v) of the sampled maps (image, then ref_map), channel by
+        // channel: the interior pixels kGatherPlanes planes at a time, then the others by the
+        // general stencil.
+        for (Index j = 0; j < n; ++j) gu[j] = gv[j] = T(0);
+        const Index planes_total = (chain_image ? C : 0) + (chain_ref && ref_same ? Cr : 0);
+        for (Index c0 = 0; c0 < planes_total; c0 += detail::kGatherPlanes) {
+          const Index np = std::min(detail::kGatherPlanes, planes_total - c0);
+          const T* src[detail::kGatherPlanes];
+          const T* up[detail::kGatherPlanes];
+          Index up_stride[detail::kGatherPlanes];
+          for (Index i = 0; i < np; ++i) {
+            const Index c = c0 + i, cr = chain_image ? c - C : c;  // cr >= 0: a ref-map plane
+            src[i] = cr >= 0 ? &in.ref_map(b, cr, 0, 0) : &in.image(b, c, 0, 0);
+            up[i] = cr >= 0 ? &grad_out.sampled_ref(b, cr, y, x0) : &grad_out.warped(b, c, y, x0);
+            up_stride[i] = cr >= 0 ? grad_out.sampled_ref.stride(3) : grad_out.warped.stride(3);
+          }
+          detail::interior_sample_gradient(k, n, src, up, up_stride, np, sy, sx, gu, gv);
         }
-        if (uv) {
-          ws.source_rows[static_cast<std::size_t>(2 * (b * H + y))] = rows_lo;
-          ws.source_rows[static_cast<std::size_t>(2 * (b * H + y) + 1)] = rows_hi;
+        for (Index j = 0; j < n; ++j) {
+          if (k.x0[j] >= 0 && (ref_same || !chain_ref)) continue;
+          const Index x = x0 + j;
+          T su = T(0), sv = T(0);
+          const auto add = [&](const auto& map, const auto& grad, Index channels) {
+            const auto s = bilinear_stencil(k.u[j], k.v[j], H, W, map.stride(2), map.stride(3), opt.padding);
+            for (Index c = 0; c < channels; ++c) {
+              const T g = grad(b, c, y, x);
+              if (g == T(0)) continue;
+              const T* plane = &map(b, c, 0, 0);
+              su += g * s.sample_dx(plane);
+              sv += g * s.sample_dy(plane);
+            }
+          };
+          if (chain_image) add(in.image, grad_out.warped, C);
+          if (chain_ref) add(in.ref_map, grad_out.sampled_ref, Cr);
+          gu[j] = su;
+          gv[j] = sv;
+        }
+        // Through the coordinates and D^sc to dL/dP, then to dL/dd and the pose sums
+        // (detail::reprojection_backward, the same operations).
+        for (Index j = 0; j < n; ++j) {
+          const Index x = x0 + j;
+          detail::Reprojection<T> r;
+          r.q = detail::reprojection_direction(f.proj, T(x), T(y));
+          r.u = k.u[j];
+          r.v = k.v[j];
+          r.z = k.z[j];
+          r.clamped = clamped[j] != T(0);
+          const T gz = grad_out.computed_depth.defined() ? grad_out.computed_depth(b, 0, y, x) : T(0);
+          const T g_d = detail::reprojection_backward(r, gu[j], gv[j], gz, depth[j * ds], x, y, want_pose ? acc : nullptr);
+          if (grad_in.depth.defined()) grad_in.depth(b, 0, y, x) = g_d;
+        }
+      }
+      if (want_scatter && fused) {
+        for (Index c0 = 0; c0 < scatter_planes_total; c0 += detail::kGatherPlanes) {
+          const auto sp = detail::scatter_planes(grad_out, grad_in, want_image, want_ref, b, c0, C, Cr);
+          const T* up_row[detail::kGatherPlanes];
+          for (Index i = 0; i < sp.np; ++i) up_row[i] = sp.up[i] + y * sp.up_sy[i] + x0 * sp.up_sx[i];
+          for (Index j = 0; j < n; ++j) detail::scatter_pixel(sp, up_row, j, k.u[j], k.v[j], 0, H, H, W, opt.padding);
         }
       }
     }
-  }
+    if (want_pose) {
+      double* dst = &ws.row_sums[static_cast<std::size_t>((b * H + y) * 12)];
+      for (int i = 0; i < 12; ++i) dst[i] = acc[i];
+    }
+    if (uv) {
+      ws.source_rows[static_cast<std::size_t>(2 * (b * H + y))] = rows_lo;
+      ws.source_rows[static_cast<std::size_t>(2 * (b * H + y) + 1)] = rows_hi;
+    }
+  };
 
-  // 2. Image and ref-map gradients: a scatter from the kept p_s. Each task owns a band of source
-  // rows of one batch item and visits the target pixels whose taps land in it, in pixel order:
-  // every source value receives its terms in the order of a serial scatter, whatever the bands or
-  // the thread count.
-  if (grad_in.image.defined() || grad_in.ref_map.defined()) {
-    const Index per_item = std::min(H, std::max<Index>(1, (2 * Index(max_threads()) + B - 1) / B));
-    const Index band = (H + per_item - 1) / per_item;
-    const Index tasks = B * per_item;
-    INSTA_DM_OMP(parallel for schedule(dynamic, 1))
-    for (Index task = 0; task < tasks; ++task) {
-      const Index b = task / per_item, r0 = (task % per_item) * band, r1 = std::min(H, r0 + band);
-      for (Index c = 0; c < (grad_in.image.defined() ? C : 0); ++c)
-        for (Index y = r0; y < r1; ++y)
-          for (Index x = 0; x < W; ++x) grad_in.image(b, c, y, x) = T(0);
-      for (Index c = 0; c < (grad_in.ref_map.defined() ? Cr : 0); ++c)
-        for (Index y = r0; y < r1; ++y)
-          for (Index x = 0; x < W; ++x) grad_in.ref_map(b, c, y, x) = T(0);
-      if (!want_scatter || r0 >= r1) continue;
-      detail::scatter_band(grad_out, grad_in, want_image, want_ref, coords, ws.source_rows, b, r0, r1, C, Cr, H, W,
-                           opt.padding);
+  if (fused) {
+    INSTA_DM_OMP(parallel for schedule(static))
+    for (Index b = 0; b < B; ++b) {
+      if (zero_grads) detail::zero_gradient_rows(grad_in, b, 0, H, C, Cr, W);
+      if (want_scatter || want_chain)
+        for (Index y = 0; y < H; ++y) row(b, y);
+    }
+  } else {
+    if (want_scatter || want_chain) {
+      INSTA_DM_OMP(parallel for collapse(2) schedule(static))
+      for (Index b = 0; b < B; ++b)
+        for (Index y = 0; y < H; ++y) row(b, y);
+    }
+    // 2. The scatter from the kept p_s. Each task owns a band of source rows of one batch item and
+    // visits the target pixels whose taps land in it, in pixel order (detail::scatter_band).
+    if (zero_grads) {
+      const Index per_item = std::min(H, std::max<Index>(1, (2 * threads + B - 1) / B));
+      const Index band = (H + per_item - 1) / per_item;
+      const Index tasks = B * per_item;
+      INSTA_DM_OMP(parallel for schedule(dynamic, 1))
+      for (Index task = 0; task < tasks; ++task) {
+        const Index b = task / per_item, r0 = (task % per_item) * band, r1 = std::min(H, r0 + band);
+        if (r0 >= r1) continue;
+        detail::zero_gradient_rows(grad_in, b, r0, r1, C, Cr, W);
+        if (want_scatter)
+          detail::scatter_band(grad_out, grad_in, want_image, want_ref, coords, ws.source_rows, b, r0, r1, C, Cr, H, W,
+                               opt.padding);
+      }
     }
   }
 
