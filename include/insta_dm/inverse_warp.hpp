@@ -12,10 +12,15 @@
 //
 // The dense API is shaped for autograd wrappers: `inverse_warp` fills caller-provided outputs, and
 // `inverse_warp_backward` recomputes the coordinates from the same inputs (nothing needs saving but
-// the inputs; each pixel once, kept in the workspace for the image-gradient scatter) and fills
-// caller-provided gradient buffers. Gradients are bitwise independent of the
-// thread count: image gradients are scattered plane by plane, pose gradients summed per row in
-// double and then reduced in row order.
+// the inputs; each pixel once) and fills caller-provided gradient buffers. Gradients are bitwise
+// independent of the thread count: every image-gradient value receives its terms in target-pixel
+// order (a thread owns whole batch items, or a band of source rows), pose gradients are summed per
+// row in double and then reduced in row order.
+//
+// Fast path: where all four taps of p_s lie inside the source (0 <= u < W-1, 0 <= v < H-1) both
+// paddings agree, so the kernels take that case for a row chunk at a time without branches or
+// clamps (detail::interior_stencils) and the rest through bilinear_stencil; the two give the same
+// values bit for bit (tests/test_inverse_warp_paths.cpp).
 #pragma once
 
 #include <algorithm>
@@ -78,7 +83,7 @@ struct InverseWarpGradInputs {
 /// across calls so that no call allocates once the largest batch has been seen.
 struct InverseWarpWorkspace {
   std::vector<double> row_sums;  // (B, H, 12): sum of dL/dP and of dL/dP (d p)^T per row
-  std::vector<float> coords_f;   // (B, H, W, 2): p_s of every target pixel, for the scatter (float)
+  std::vector<float> coords_f;   // (B, H, W, 2): p_s of every target pixel, for the banded scatter (float)
   std::vector<double> coords_d;  // the same for double
   std::vector<std::int32_t> source_rows;  // (B, H, 2): the first and last source row each target row's stencils touch
 };
@@ -494,9 +499,10 @@ void inverse_warp_backward(const InverseWarpInputs<T>& in, const InverseWarpGrad
   const bool fused = threads == 1 || B % threads == 0;
   const bool keep_coords = want_scatter && !fused;
   auto& coords = detail::workspace_coords(ws, T());
-  if (keep_coords && coords.size() < static_cast<std::size_t>(2 * B * H * W))
+  // sized whenever a scatter is asked for, whichever path runs, so that no later call allocates
+  if (want_scatter && coords.size() < static_cast<std::size_t>(2 * B * H * W))
     coords.resize(static_cast<std::size_t>(2 * B * H * W));
-  if (keep_coords && ws.source_rows.size() < static_cast<std::size_t>(2 * B * H))
+  if (want_scatter && ws.source_rows.size() < static_cast<std::size_t>(2 * B * H))
     ws.source_rows.resize(static_cast<std::size_t>(2 * B * H));
   if (want_pose) ws.row_sums.assign(static_cast<std::size_t>(B * H * 12), 0.0);
   const Index sy = in.image.stride(2), sx = in.image.stride(3);
