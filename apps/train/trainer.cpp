@@ -926,6 +926,10 @@ TrainResult train_model(const TrainConfig& config) {
   BatchTensors last_batch, fixed_batch;
   StepResult last_pictures;
   bool have_pictures = false;
+  // Steps in a row whose batch had (almost) no pixel in view: see the warning below.
+  constexpr double kOutOfViewFraction = 0.01;
+  constexpr int64_t kOutOfViewSteps = 20;
+  int64_t steps_out_of_view = 0;
   while (st.step < config.steps) {
     bool time_up = config.time_limit_s > 0 &&
                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count() > config.time_limit_s;
@@ -998,6 +1002,19 @@ TrainResult train_model(const TrainConfig& config) {
     log.obj_translation = r.obj_t;
     log.mean_depth = r.mean_depth;
     log.valid_fraction = r.valid_fraction;
+    // With M^ (eq. 14) empty every masked mean of the objective is 0: nothing is learnt, and a
+    // network that has moved every pixel out of view gets no gradient back (docs/experiments.md,
+    // "alternatives to the recommended configuration").
+    steps_out_of_view = r.valid_fraction < kOutOfViewFraction ? steps_out_of_view + 1 : 0;
+    if (lead && steps_out_of_view == kOutOfViewSteps) {
+      progress.finish_line();
+      std::fprintf(stderr,
+                   "insta_dm_train: warning: at step %lld, for %lld steps in a row, under %g%% of the pixels stayed in "
+                   "view (valid fraction %g): the losses are 0 and nothing is learnt. The ego-motion has left the "
+                   "image; train again with a smaller --lr or --pose-lr-scale.\n",
+                   static_cast<long long>(st.step), static_cast<long long>(kOutOfViewSteps), 100 * kOutOfViewFraction,
+                   r.valid_fraction);
+    }
     log.ego_motion_cos = r.motion.ego_cos;
     log.ego_motion_scale = r.motion.ego_scale;
     log.obj_motion_cos = r.motion.obj_cos;

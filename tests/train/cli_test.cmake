@@ -64,6 +64,14 @@ expect_file(${WORK}/sup/eval.json)
 run(2 ${TRAIN} train ${common} --steps 2 --supervised-depth --oracle-depth --out ${WORK}/sup2)
 expect_err("--supervised-depth and --oracle-depth" "--supervised-depth with --oracle-depth")
 
+# A run whose ego-motion has left the image (every pixel out of view, the losses 0) says so.
+run(0 ${TRAIN} train ${common} --steps 45 --batch-size 1 --pose-lr-scale 1000 --no-eval --no-pictures -q
+    --out ${WORK}/collapse)
+expect_err("warning: .* stayed in view .*--pose-lr-scale" "a run whose pixels all left the view")
+if(last_err MATCHES "stayed in view" AND NOT last_err MATCHES "for 20 steps in a row")
+  message(FATAL_ERROR "the out-of-view warning names no step count:\n${last_err}")
+endif()
+
 # The presets' loss weights, printed when training starts: recommended (the default), paper.
 run(0 ${TRAIN} train ${common} --steps 1 --batch-size 2 --no-eval --no-pictures --out ${WORK}/preset)
 expect_err("weights r,g,s,t,h 1,0.5,0.05,0.1,0.01," "the recommended preset's weights by default")
