@@ -17,49 +17,16 @@
 #include "numdiff.hpp"
 
 using namespace insta_dm;
-using insta_dm::test::Rng;
+using insta_dm::test::central;
+using insta_dm::test::kinkless_depth;
+using insta_dm::test::random_tensor;
 using Catch::Matchers::Contains;
 
 namespace {
 
 template <class T>
-Tensor<T, 4> random_tensor(const std::array<Index, 4>& shape, std::uint64_t seed, double lo, double hi) {
-  Tensor<T, 4> t(shape);
-  Rng rng(seed);
-  for (auto& v : t.storage()) v = T(rng.uniform(lo, hi));
-  return t;
-}
-
-/// A depth whose neighbour differences are all at least 0.02 away from 0 (the kink of |.|).
-Tensor<double, 4> kinkless_depth(Index B, Index H, Index W, std::uint64_t seed) {
-  Rng rng(seed);
-  Tensor<double, 4> D({B, 1, H, W});
-  for (bool ok = false; !ok;) {
-    for (auto& v : D.storage()) v = rng.uniform(2, 6);
-    ok = true;
-    for (Index k = 0; k < B; ++k)
-      for (Index y = 0; y < H; ++y)
-        for (Index x = 0; x < W; ++x) {
-          if (x > 0 && std::abs(D(k, 0, y, x) - D(k, 0, y, x - 1)) < 0.02) ok = false;
-          if (y > 0 && std::abs(D(k, 0, y, x) - D(k, 0, y - 1, x)) < 0.02) ok = false;
-        }
-  }
-  return D;
-}
-
-template <class T>
 bool same_bits(const std::vector<T>& a, const std::vector<T>& b) {
   return a.size() == b.size() && std::memcmp(a.data(), b.data(), a.size() * sizeof(T)) == 0;
-}
-
-double central(double& x, const std::function<double()>& f, double h) {
-  const double x0 = x;
-  x = x0 + h;
-  const double fp = f();
-  x = x0 - h;
-  const double fm = f();
-  x = x0;
-  return (fp - fm) / (2 * h);
 }
 
 /// Straightforward L_s (eq. 21, both forms) in double: edge_weight per difference, a plain sum.

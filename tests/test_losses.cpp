@@ -23,20 +23,15 @@
 #include "numdiff.hpp"
 
 using namespace insta_dm;
+using insta_dm::test::central;
+using insta_dm::test::kinkless_depth;
+using insta_dm::test::random_tensor;
 using insta_dm::test::Rng;
 using Catch::Matchers::Contains;
 
 namespace {
 
 constexpr double C1 = 0.01 * 0.01;  // SSIM of constant images involves C1 only
-
-template <class T, int N>
-Tensor<T, N> random_tensor(const std::array<Index, N>& shape, std::uint64_t seed, double lo, double hi) {
-  Tensor<T, N> t(shape);
-  Rng rng(seed);
-  for (auto& v : t.storage()) v = T(rng.uniform(lo, hi));
-  return t;
-}
 
 Tensor<double, 3> intrinsics(Index B, double fx, double fy, double cx, double cy) {
   Tensor<double, 3> K({B, 3, 3});
@@ -48,18 +43,6 @@ Tensor<double, 3> intrinsics(Index B, double fx, double fy, double cx, double cy
     K(b, 2, 2) = 1;
   }
   return K;
-}
-
-/// Central difference of the scalar f() in the entry x (restored afterwards).
-template <class F>
-double central(double& x, F&& f, double h = 1e-6) {
-  const double x0 = x;
-  x = x0 + h;
-  const double lp = f();
-  x = x0 - h;
-  const double lm = f();
-  x = x0;
-  return (lp - lm) / (2 * h);
 }
 
 /// Checks every entry of `grad` against central differences of f with respect to `input`.
@@ -444,19 +427,7 @@ TEST_CASE("smoothness, reference form: zero on a constant depth, mean-normalised
 TEST_CASE("smoothness_loss_backward matches finite differences in both forms", "[losses][smoothness][derivative]") {
   for (SmoothnessForm form : {SmoothnessForm::paper, SmoothnessForm::reference}) {
     const Index B = 2, C = 3, H = 5, W = 6;
-    // Random depth with every neighbour difference away from 0 (the kink of the reference's |.|).
-    Rng rng(302);
-    Tensor<double, 4> D({B, 1, H, W});
-    for (bool ok = false; !ok;) {
-      for (auto& v : D.storage()) v = rng.uniform(2, 6);
-      ok = true;
-      for (Index k = 0; k < B; ++k)
-        for (Index y = 0; y < H; ++y)
-          for (Index x = 0; x < W; ++x) {
-            if (x > 0 && std::abs(D(k, 0, y, x) - D(k, 0, y, x - 1)) < 0.02) ok = false;
-            if (y > 0 && std::abs(D(k, 0, y, x) - D(k, 0, y - 1, x)) < 0.02) ok = false;
-          }
-    }
+    auto D = kinkless_depth(B, H, W, 302);  // away from the kink of the reference's |.|
     auto I = random_tensor<double, 4>({B, C, H, W}, 303, 0, 1);
     LossWorkspace<double> ws;
     Options opt;

@@ -433,17 +433,21 @@ class Objective {
     Tensor<T, 3> translation, object_translation;
   };
 
-  /// The pixels L_g (eq. 20) counts in direction d (Options::geometric_support): M^, or M^ M^0.
-  TensorView<const T, 4> geometric_mask(int d) {
+  /// The pixels L_g (eq. 20) counts in direction d (Options::geometric_support): M^, or M^ M^0,
+  /// which stage_b forms once per evaluation (make_geometric_mask) for the loss and its backward.
+  TensorView<const T, 4> geometric_mask(int d) const {
+    if (opt_.geometric_support == GeometricSupport::all) return synthesis_.direction(d).valid_mask.cview();
+    return grads_[static_cast<std::size_t>(d)].geometric_mask.cview();
+  }
+  void make_geometric_mask(int d) {
+    if (opt_.geometric_support == GeometricSupport::all) return;
     const auto& S = synthesis_.direction(d);
-    if (opt_.geometric_support == GeometricSupport::all) return S.valid_mask.cview();
     Tensor<T, 4>& m = grads_[static_cast<std::size_t>(d)].geometric_mask;
     detail::resize(m, S.valid_mask.shape());
     const T* valid = S.valid_mask.data();
     const T* background = S.background.data();
     T* out = m.data();
     for (Index i = 0; i < m.numel(); ++i) out[i] = valid[i] * background[i];
-    return m.cview();
   }
 
   static double mask_sum(const TensorView<const T, 4>& m, Index b, Index k) {
@@ -485,8 +489,10 @@ class Objective {
     for (std::size_t d = 0; d < D; ++d) {
       const auto& S = synthesis_.direction(static_cast<int>(d));
       t.reconstruction += reconstruction_loss<T>(reconstruction_inputs(static_cast<int>(d)), ws_, opt_) / double(D);
-      if (flags_.geometric)
+      if (flags_.geometric) {
+        make_geometric_mask(static_cast<int>(d));
         t.geometric += geometric_consistency_loss<T>(S.inconsistency.cview(), geometric_mask(static_cast<int>(d)), ws_) / double(D);
+      }
       if (N == 0) continue;
       auto& G = grads_[d];
       detail::resize(G.object_translation, {B, N, 3});
